@@ -1,0 +1,1 @@
+"""Studies, reproduction, tuning, verification and the ``eabs`` command line."""

@@ -1,0 +1,39 @@
+"""The ``eabs`` command line: one sub-command per module in :mod:`studies.commands`."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: Sub-command modules; each defines ``register(subparsers)`` and sets ``func`` on its parser.
+COMMANDS = ("model", "simulate", "synth", "reproduce", "montecarlo", "tune", "verify", "bench")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="eabs", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(f"studies.commands.{name}")
+        except ModuleNotFoundError as err:
+            if err.name == f"studies.commands.{name}":
+                continue  # command not built yet
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # float64 at the entry point, never at import
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ValueError as err:  # bad input: a clear message, no traceback
+        print(f"eabs {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
