@@ -214,3 +214,18 @@ def parameter_table_markdown() -> str:
 def screw_gain(params: Params):
     """L0 / (2 pi): screw displacement per motor radian, eq. (7)."""
     return params.L0 / (2.0 * math.pi)
+
+
+def params_fingerprint(params: Params) -> str:
+    """Content hash (sha256, hex) of every leaf of a concrete ``Params``.
+
+    Gains artifacts store it so a gains file made for another parameter set is refused.
+    """
+    import hashlib
+
+    import jax
+
+    digest = hashlib.sha256()
+    for leaf in jax.tree_util.tree_leaves(params):
+        digest.update(np.asarray(leaf, dtype=np.float64).tobytes())
+    return digest.hexdigest()

@@ -2,12 +2,13 @@
 from eabs_jax.ts.matrices import (TSModel, input_matrix, load_polynomials, state_matrix, ts_model,
                                   ts_rhs, disturbance_matrices)
 from eabs_jax.ts.membership import blend, fuzzy_sets, membership_weights, vertex_premises
-from eabs_jax.ts.premises import (FACTORIZATIONS, PremiseBox, check_factorization, inside_box,
-                                  premise_box, premises, saturate_premises)
+from eabs_jax.ts.premises import (FACTORIZATIONS, PremiseBox, check_factorization,
+                                  estimated_premises, inside_box, premise_box, premises,
+                                  saturate_premises)
 
 __all__ = [
     "FACTORIZATIONS", "PremiseBox", "TSModel", "blend", "check_factorization",
-    "disturbance_matrices", "fuzzy_sets", "input_matrix", "inside_box", "load_polynomials",
+    "disturbance_matrices", "estimated_premises", "fuzzy_sets", "input_matrix", "inside_box", "load_polynomials",
     "membership_weights", "premise_box", "premises", "saturate_premises", "state_matrix",
     "ts_model", "ts_rhs", "vertex_premises",
 ]

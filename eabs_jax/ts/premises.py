@@ -68,3 +68,13 @@ def inside_box(theta, box: PremiseBox, rtol: float = 1e-12):
     """True where every premise lies in the box (with a relative tolerance)."""
     span = box.upper - box.lower
     return jnp.all((theta >= box.lower - rtol * span) & (theta <= box.upper + rtol * span), axis=-1)
+
+
+def estimated_premises(x_estimate, p: Params, box: PremiseBox, factorization: Factorization):
+    """Observer/controller premises from estimates and the *nominal* runway (SPEC 3), saturated.
+
+    ``theta_hat = [v_hat, 1/v_hat, MF_nominal(1 - w_hat R / v_hat)]`` (or kappa_hat).
+    """
+    v_hat = jnp.clip(x_estimate[0], box.lower[0], box.upper[0])
+    theta = premises(v_hat, x_estimate[1], p, p.nominal, factorization)
+    return saturate_premises(theta, box)

@@ -1,0 +1,23 @@
+"""Fault-tolerant tracking controller, eq. (27)-(28) in the practical form of Remark 5.
+
+``u = K(alpha) (x_hat - x_r) - H fa_hat - b4^{-1} ([A(theta_hat) x_r]_4 - dx_r/dt_4)``,
+saturated to ``|u| <= i_max``.  ``K(alpha) = sum_q alpha_q K_q`` with the controller's
+premises (those of Observer 2, whose ``x_hat`` it uses).  Without fault compensation
+(``ftc=False``) the same law runs with ``fa_hat = 0`` and the raw measurement as ``x_hat``.
+"""
+from __future__ import annotations
+
+from eabs_jax.plant import saturate_current
+from eabs_jax.ts.membership import blend
+
+
+def feedforward(A_theta, B, x_r, dwm_r):
+    """``-b4^{-1} ([A x_r]_4 - dx_r/dt_4)``: the part of ``-A_q x_r + dx_r/dt`` that B reaches."""
+    return -(A_theta[3] @ x_r - dwm_r) / B[3, 0]
+
+
+def control_law(x_hat, x_r, dwm_r, fa_hat, alpha, K, A_theta, B, H, p):
+    """Saturated motor current of Remark 5 (A)."""
+    feedback = (blend(alpha, K) @ (x_hat - x_r))[0]
+    compensation = (H @ fa_hat)[0]
+    return saturate_current(feedback - compensation + feedforward(A_theta, B, x_r, dwm_r), p)

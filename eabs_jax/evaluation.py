@@ -1,0 +1,82 @@
+"""Windowed residual evaluation (17) and the isolation logic (SPEC 3).
+
+``J(r)(t) = (integral_{t - t*}^{t} r^T r dt)^(1/2)`` is computed inside the scan without
+storing traces: a ring buffer of the integrand over the window (``window="ring"``) with a
+running sum, or an exponential forgetting window (``window="exponential"``, ``I' = r^T r -
+I / t*``, memory O(1), but it weighs the past by ``exp(-age / t*)`` instead of cutting it at
+``t*``, so a constant residual gives the same J and a short burst decays more slowly).
+
+The ring-buffer window is exact for ``t*`` a multiple of ``dt`` and interpolates linearly in
+the oldest sample otherwise, which makes J differentiable in ``t*``.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+SCHEMES = ("estimate", "paper")
+WINDOWS = ("ring", "exponential")
+CHANNELS = ("sensor", "actuator")
+
+
+class Evaluation(NamedTuple):
+    """Traced evaluation settings (differentiable)."""
+
+    window: float            # t* (s)
+    thresholds: jnp.ndarray  # (2,) [J1_th, J2_th]
+    start: float             # evaluation starts here (s): the brake-application transient is skipped
+
+
+class WindowState(NamedTuple):
+    """Running window integral for both channels."""
+
+    buffer: jnp.ndarray   # (2, capacity) integrand r^T r of the last ``capacity`` steps
+    running: jnp.ndarray  # (2,) sum of the last n = floor(t*/dt) integrand samples (ring) or I (exp)
+
+
+def window_init(capacity: int) -> WindowState:
+    return WindowState(jnp.zeros((2, capacity)), jnp.zeros(2))
+
+
+def residual_energy(scheme: str, fs_hat, fa_hat, e_y1, e_y2):
+    """Integrand ``r^T r`` per channel: J1 (sensor) and J2 (actuator).
+
+    ``estimate``: J1 on the sensor-fault estimate of Observer 2, J2 on its actuator-fault
+    estimate.  ``paper``: J1 on e_y of Observer 1, J2 on e_y of Observer 2.
+    """
+    if scheme == "estimate":
+        return jnp.stack([jnp.sum(fs_hat**2), jnp.sum(fa_hat**2)])
+    return jnp.stack([jnp.sum(e_y1**2), jnp.sum(e_y2**2)])
+
+
+def window_update(state: WindowState, energy, k, dt, window, kind: str):
+    """Advance the window by one step (step index ``k``); returns (new state, J (2,))."""
+    if kind == "exponential":
+        running = state.running * jnp.exp(-dt / window) + energy * dt
+        return WindowState(state.buffer, running), jnp.sqrt(running)
+    capacity = state.buffer.shape[1]
+    steps = window / dt
+    n = jnp.floor(steps).astype(jnp.int32)
+    frac = steps - n
+    oldest = state.buffer[:, (k - n) % capacity]          # r^2 of step k - n (0 if unwritten)
+    running = state.running + energy - oldest             # sum over steps k-n+1 .. k
+    buffer = state.buffer.at[:, k % capacity].set(energy)
+    integral = jnp.maximum(running + frac * oldest, 0.0) * dt
+    return WindowState(buffer, running), jnp.sqrt(integral)
+
+
+def window_capacity(window: float, dt: float) -> int:
+    """Ring-buffer length needed for a window ``t*`` at step ``dt`` (one spare sample)."""
+    return int(jnp.floor(window / dt)) + 2
+
+
+def alarms(J, evaluation: Evaluation, t):
+    """Decision of (17): fault present on channel i while ``J_i >= J_i,th`` (after ``start``)."""
+    return (J >= evaluation.thresholds) & (t >= evaluation.start)
+
+
+def isolate(sensor_alarm: bool, actuator_alarm: bool) -> str:
+    """Isolation from which J fired: 'none', 'sensor', 'actuator' or 'both'."""
+    return {(False, False): "none", (True, False): "sensor", (False, True): "actuator",
+            (True, True): "both"}[(bool(sensor_alarm), bool(actuator_alarm))]

@@ -1,0 +1,126 @@
+"""``eabs reproduce``: the paper's scenarios (a)-(c), figures and summary.json."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from studies.reproduce import ReproduceOptions, run_reproduction
+
+#: The comparison table of issue 4: name -> option overrides.
+VARIANTS = {
+    "default (paper fact., Thm 3)": {},
+    "slip factorisation": {"factorization": "slip"},
+    "Theorem 4 gains": {"design": "theorem4"},
+    "Theorem 4, slip": {"design": "theorem4", "factorization": "slip"},
+    "fa_update=integral": {"fa_update": "integral"},
+    "integral, slip": {"fa_update": "integral", "factorization": "slip"},
+}
+
+
+def register(sub) -> None:
+    parser = sub.add_parser("reproduce", help="paper's experiment: scenarios (a)-(c)")
+    parser.add_argument("--out", required=True, type=Path)
+    parser.add_argument("--factorization", default="paper", choices=("paper", "slip"))
+    parser.add_argument("--design", default="theorem3", choices=("theorem2", "theorem3", "theorem4"))
+    parser.add_argument("--fa-update", default="paper", choices=("paper", "integral"))
+    parser.add_argument("--gains", type=Path, help="gains file from `eabs synth` (else synthesised)")
+    parser.add_argument("--t-final", type=float, default=14.0)
+    parser.add_argument("--dt", type=float, default=1e-3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--margin", type=float, default=1.5, help="threshold = sup x margin")
+    parser.add_argument("--calibration-runs", type=int, default=8)
+    parser.add_argument("--load-transfer", action="store_true", help="harder truth plant")
+    parser.add_argument("--variants", action="store_true",
+                        help="also run the comparison table (slip, Theorem 4, integral)")
+    parser.set_defaults(func=run)
+
+
+def _options(args, **overrides) -> ReproduceOptions:
+    base = dict(factorization=args.factorization, design=args.design, fa_update=args.fa_update,
+                t_final=args.t_final, dt=args.dt, seed=args.seed, margin=args.margin,
+                calibration_runs=args.calibration_runs, load_transfer=args.load_transfer)
+    base.update(overrides)
+    return ReproduceOptions(**base)
+
+
+def _gains(params, options, path):
+    from studies.reproduce import gains_for
+
+    if path is None:
+        return gains_for(params, options)
+    from synthesis import load_gains
+
+    return load_gains(path, params=params, factorization=options.factorization)
+
+
+def run(args) -> int:
+    from eabs_jax.params import make_params
+    from studies.figures import reproduction_figures
+
+    if args.t_final <= 6.0:
+        raise ValueError(f"--t-final {args.t_final} s ends before the faults of scenario (a) "
+                         "(4-6 s); use > 6")
+    params = make_params()
+    options = _options(args)
+    gains, meta = _gains(params, options, args.gains)
+    args.out.mkdir(parents=True, exist_ok=True)
+    result = run_reproduction(params, gains, options, gains_meta=meta)
+    summary = result["summary"]
+    summary["figures"] = reproduction_figures(result["traces"], summary, args.out, params.R)
+    if args.variants:
+        summary["variants"] = run_variants(params, args)
+        (args.out / "variants.md").write_text(variants_markdown(summary["variants"]))
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(table(summary))
+    return 0
+
+
+def run_variants(params, args) -> dict:
+    out = {}
+    for name, overrides in VARIANTS.items():
+        options = _options(args, **overrides)
+        try:
+            gains, meta = _gains(params, options, None)
+        except ValueError as err:  # infeasible synthesis is a result, reported as such
+            out[name] = {"error": str(err)}
+            continue
+        out[name] = run_reproduction(params, gains, options, record=0, gains_meta=meta)["summary"]
+    return out
+
+
+def table(summary: dict) -> str:
+    rows = ["scheme   scenario     ftc  J1  J2  det_s  det_a  fs_rms  fa_rms  max_slip  stop_m"]
+    for name, per_scheme in summary["scenarios"].items():
+        for scheme, entry in per_scheme.items():
+            for ftc_key in ("ftc", "no_ftc"):
+                s = entry[ftc_key]
+                rows.append(
+                    f"{scheme:8s} {name:12s} {ftc_key == 'ftc'!s:5s} {int(s['sensor_alarm'])}   "
+                    f"{int(s['actuator_alarm'])}   {_fmt(s['sensor_detect_time'])} "
+                    f"{_fmt(s['actuator_detect_time'])} {_fmt(s['fs_rms_error'])} "
+                    f"{_fmt(s['fa_rms_error'])} {_fmt(s['max_slip_after_1s'])} "
+                    f"{_fmt(s['stopping_distance'], 7, 1)}")
+    return "\n".join(rows)
+
+
+def _fmt(value, width=6, digits=3):
+    return f"{'-':>{width}s}" if value is None else f"{value:{width}.{digits}f}"
+
+
+def variants_markdown(variants: dict) -> str:
+    lines = ["| variant | scheme | scenario | J1 | J2 | delay s | delay a | fs rms | fa rms | "
+             "max slip | stop (m) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for variant, summary in variants.items():
+        if "error" in summary:
+            lines.append(f"| {variant} | - | synthesis failed: {summary['error']} |" + " |" * 8)
+            continue
+        for name, per_scheme in summary["scenarios"].items():
+            for scheme, entry in per_scheme.items():
+                s = entry["ftc"]
+                lines.append(
+                    f"| {variant} | {scheme} | {name} | {int(s['sensor_alarm'])} | "
+                    f"{int(s['actuator_alarm'])} | {_fmt(s['sensor_detect_time'])} | "
+                    f"{_fmt(s['actuator_detect_time'])} | {_fmt(s['fs_rms_error'])} | "
+                    f"{_fmt(s['fa_rms_error'])} | {_fmt(s['max_slip_after_1s'])} | "
+                    f"{_fmt(s['stopping_distance'], 7, 1)} |")
+    return "\n".join(lines) + "\n"
