@@ -74,7 +74,8 @@ def make_fault(kind: str = "none", onset: float = 0.0, duration: float = np.inf,
 def fault_window(profile: FaultProfile, t):
     """1 on ``[onset, onset + duration)``, 0 elsewhere (logistic edges if ``edge > 0``)."""
     end = profile.onset + profile.duration
-    hard = ((t >= profile.onset) & (t < end)).astype(jnp.result_type(float))
+    t = jnp.asarray(t, float)
+    hard = ((t >= profile.onset) & (t < end)).astype(t.dtype)
     safe_edge = jnp.where(profile.edge > 0, profile.edge, 1.0)
     smooth = jax.nn.sigmoid((t - profile.onset) / safe_edge) * jnp.where(
         jnp.isinf(end), 1.0, jax.nn.sigmoid((end - t) / safe_edge))
