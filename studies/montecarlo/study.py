@@ -1,0 +1,342 @@
+"""A Monte-Carlo study definition from TOML, validated before any simulation starts.
+
+See ``studies/examples/study.toml`` for every key with its meaning.  ``load_study(path)``
+returns a frozen :class:`Study`; every error is a ``ValueError`` naming the key.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+from pathlib import Path
+
+from eabs_jax.batch import (FAULT_NAMES, PRESET_NAMES, REPORTED_TRUE, RUNWAY_NAMES,
+                            ChannelSpace, Dist, SampleSpace, fixed)
+from eabs_jax.batch.distributions import possible_values, support
+from eabs_jax.batch.sampling import COEFFICIENTS, MAX_RUNS
+from eabs_jax.closed_loop import THRESHOLD_MODES, LoopConfig
+from eabs_jax.evaluation import window_capacity
+from eabs_jax.faults import ACTUATOR_ONLY, SENSOR_ONLY
+from eabs_jax.params import PARAMETER_TABLE, Params, make_params
+from studies.montecarlo.dists import check_keys, dist_to_json, parse_dist, require_within
+
+SECTIONS = ("study", "loop", "gains", "params", "sample", "runway", "faults", "thresholds")
+STUDY_KEYS = ("name", "seed", "n", "t_final", "dt", "window", "eval_start", "memory_mb",
+              "chunk_size", "lane_width", "reference_bandwidth")
+LOOP_KEYS = ("factorization", "scheme", "ftc", "load_transfer", "reference", "window")
+SAMPLE_KEYS = ("mass", "v0", "target", "noise_scale", "disturbance_scale")
+CHANNEL_KEYS = ("kind", "onset", "duration", "magnitude", "frequency", "edge")
+THRESHOLD_KEYS = ("mode", "margin", "false_alarm_rate", "calibration_runs", "values", "file")
+
+
+@dataclasses.dataclass(frozen=True)
+class ThresholdSpec:
+    """Given ``values`` [J1_th, J2_th], a ``file`` (thresholds.json), or a calibration mode."""
+
+    mode: str = "sup"
+    margin: float = 1.5
+    false_alarm_rate: float = 0.01
+    calibration_runs: int = 64
+    values: tuple[float, float] | None = None
+    file: str | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class GainsSpec:
+    """Gains file(s) per reported preset, or in-process synthesis (``design``)."""
+
+    files: tuple[tuple[str, str], ...] = ()    # ((preset, path), ...)
+    design: str | None = None
+    fa_update: str = "paper"
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    name: str
+    seed: int
+    n: int
+    t_final: float
+    dt: float
+    window: float
+    eval_start: float
+    memory_mb: float
+    chunk_size: int | None
+    lane_width: int
+    reference_bandwidth: float
+    loop: LoopConfig
+    gains: GainsSpec
+    overrides: tuple[tuple[str, float], ...]
+    space: SampleSpace
+    thresholds: ThresholdSpec
+    source: dict  # the parsed TOML (for meta.json)
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.t_final / self.dt))
+
+    @property
+    def reported_presets(self) -> tuple[str, ...]:
+        """Reported presets a run can use (each needs gains)."""
+        if self.space.reported != REPORTED_TRUE:
+            return (PRESET_NAMES[self.space.reported],)
+        codes = {int(v) for v in possible_values(self.space.runway)}
+        names = {RUNWAY_NAMES[c] if RUNWAY_NAMES[c] in PRESET_NAMES else "dry" for c in codes}
+        return tuple(p for p in PRESET_NAMES if p in names)
+
+    def base_params(self, preset: str = "dry") -> Params:
+        """Design parameters for a reported preset: true = reported = preset, fixed overrides."""
+        return make_params(preset, **dict(self.overrides))
+
+    def identity(self) -> dict:
+        """Everything that determines the rows (the resume / thresholds key)."""
+        ident = {k: getattr(self, k) for k in ("seed", "n", "t_final", "dt", "window",
+                                               "eval_start", "lane_width",
+                                               "reference_bandwidth")}
+        ident["loop"] = self.loop._asdict()
+        ident["overrides"] = dict(self.overrides)
+        ident["space"] = _space_json(self.space)
+        return ident
+
+    def fingerprint(self, exclude: tuple[str, ...] = ()) -> str:
+        ident = {k: v for k, v in self.identity().items() if k not in exclude}
+        return hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def load_study(path, n: int | None = None) -> Study:
+    """Read and validate a study TOML file (``n`` overrides ``[study] n``)."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"study file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{path}: not valid TOML: {err}") from None
+    return parse_study(raw, base_dir=path.parent, n=n)
+
+
+def parse_study(raw: dict, base_dir=Path("."), n: int | None = None) -> Study:
+    """Validate a parsed TOML dict (see :func:`load_study`)."""
+    check_keys(raw, SECTIONS, "study file")
+    for section in SECTIONS:
+        if section in raw and not isinstance(raw[section], dict):
+            raise ValueError(f"[{section}] must be a table")
+    st = raw.get("study", {})
+    check_keys(st, STUDY_KEYS, "[study]")
+    num = lambda key, default: _num(st, key, default, "[study]")
+    seed = _int(st.get("seed", 0), "[study].seed", 0, 2**31 - 1)
+    n_runs = _int(n if n is not None else st.get("n", 100), "[study].n / --n", 1, MAX_RUNS - 1)
+    t_final, dt = num("t_final", 5.0), num("dt", 1e-3)
+    window, eval_start = num("window", 0.5), num("eval_start", 1.0)
+    for key, value in (("t_final", t_final), ("dt", dt), ("window", window)):
+        if not value > 0:
+            raise ValueError(f"[study].{key} must be > 0, got {value}")
+    if dt > t_final:
+        raise ValueError(f"[study].dt={dt} is longer than t_final={t_final}")
+    if not 0 <= eval_start < t_final:
+        raise ValueError(f"[study].eval_start must be in [0, t_final), got {eval_start}")
+    memory_mb = num("memory_mb", 512.0)
+    if not memory_mb > 0:
+        raise ValueError(f"[study].memory_mb must be > 0, got {memory_mb}")
+    chunk = st.get("chunk_size")
+    chunk = None if chunk is None else _int(chunk, "[study].chunk_size", 1, 10**7)
+    lane = _int(st.get("lane_width", 16), "[study].lane_width", 1, 4096)
+    bandwidth = num("reference_bandwidth", 30.0)
+    loop = _loop(raw.get("loop", {}), window, dt)
+    overrides = _overrides(raw.get("params", {}))
+    space = _space(raw, t_final, dict(overrides))
+    study = Study(str(st.get("name", "study")), seed, n_runs, t_final, dt, window, eval_start,
+                  memory_mb, chunk, lane, bandwidth, loop, _gains(raw.get("gains"), base_dir),
+                  overrides, space, _thresholds(raw.get("thresholds", {}), base_dir), raw)
+    for preset in study.reported_presets:
+        study.base_params(preset)  # validates the overrides against each reported preset
+    return study
+
+
+def _num(table, key, default, where):
+    value = table.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+        raise ValueError(f"{where}.{key} must be a number, got {value!r}")
+    return float(value)
+
+
+def _int(value, where, low, high):
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise ValueError(f"{where} must be an integer in [{low}, {high}], got {value!r}")
+    return value
+
+
+def _loop(table, window, dt) -> LoopConfig:
+    check_keys(table, LOOP_KEYS, "[loop]")
+    for key in ("ftc", "load_transfer"):
+        if key in table and not isinstance(table[key], bool):
+            raise ValueError(f"[loop].{key} must be true or false")
+    capacity = window_capacity(window, dt)
+    return LoopConfig(**table, window_capacity=capacity, record_every=0).validated()
+
+
+def _overrides(table) -> tuple:
+    check_keys(table, PARAMETER_TABLE, "[params]")
+    for key in ("m", "v0", "w0"):
+        if key in table:
+            raise ValueError(f"[params].{key}: sample it under [sample] ("
+                             f"{'mass' if key == 'm' else 'v0'}); w0 = v0 / R (free rolling)")
+    return tuple(sorted((k, float(v)) for k, v in table.items()))
+
+
+def _space(raw, t_final, overrides) -> SampleSpace:
+    sample = raw.get("sample", {})
+    check_keys(sample, SAMPLE_KEYS, "[sample]")
+    dist = lambda key, default: parse_dist(sample.get(key, default), f"[sample].{key}")
+    mass = dist("mass", PARAMETER_TABLE["m"][0])
+    require_within(mass, "[sample].mass", 0.0, low_open=True)
+    v0 = dist("v0", PARAMETER_TABLE["v0"][0])
+    v_L = overrides.get("v_L", PARAMETER_TABLE["v_L"][0])
+    v_U = overrides.get("v_U", PARAMETER_TABLE["v_U"][0])
+    require_within(v0, "[sample].v0 (premise box (v_L, v_U])", v_L, v_U, low_open=True)
+    target = None if sample.get("target", "auto") == "auto" else dist("target", 0.1)
+    if target is not None:
+        require_within(target, "[sample].target (slip lambda*)", 0.0, 1.0, low_open=True,
+                       high_open=True)
+    scales = {k: dist(k, 1.0) for k in ("noise_scale", "disturbance_scale")}
+    for key, value in scales.items():
+        require_within(value, f"[sample].{key}", 0.0)
+    runway, reported, coefficients = _runway(raw.get("runway", {}))
+    faults = raw.get("faults", {})
+    check_keys(faults, ("sensor", "actuator"), "[faults]")
+    return SampleSpace(mass, v0, runway, reported, coefficients, target, scales["noise_scale"],
+                       scales["disturbance_scale"], _channel(faults.get("sensor"), "sensor",
+                                                             t_final),
+                       _channel(faults.get("actuator"), "actuator", t_final))
+
+
+def _runway(table):
+    keys = ("true", "reported") + COEFFICIENTS + tuple(f"{c}_scale" for c in COEFFICIENTS)
+    check_keys(table, keys, "[runway]")
+    runway = parse_dist(table.get("true", "dry"), "[runway].true", RUNWAY_NAMES)
+    reported = table.get("reported", "true_preset")
+    if reported == "true_preset":
+        code = REPORTED_TRUE
+    elif reported in PRESET_NAMES:
+        code = PRESET_NAMES.index(reported)
+    else:
+        raise ValueError(f"[runway].reported must be 'true_preset' or one of {PRESET_NAMES}, "
+                         f"got {reported!r}")
+    coefficients = []
+    for c in COEFFICIENTS:
+        if c in table and f"{c}_scale" in table:
+            raise ValueError(f"[runway]: give {c} or {c}_scale, not both")
+        mode = "value" if c in table else "scale"
+        value = parse_dist(table.get(c if mode == "value" else f"{c}_scale", 1.0),
+                           f"[runway].{c if mode == 'value' else c + '_scale'}")
+        if c in ("B", "C", "D"):
+            require_within(value, f"[runway].{c}{'' if mode == 'value' else '_scale'}", 0.0,
+                           low_open=True)
+        coefficients.append((mode, value))
+    return runway, code, tuple(coefficients)
+
+
+def _channel(table, channel, t_final) -> ChannelSpace:
+    where = f"[faults.{channel}]"
+    table = table or {"kind": "none"}
+    check_keys(table, CHANNEL_KEYS, where)
+    kind = parse_dist(table.get("kind", "none"), f"{where}.kind", FAULT_NAMES)
+    kinds = {FAULT_NAMES[int(v)] for v in possible_values(kind)}
+    forbidden = ACTUATOR_ONLY if channel == "sensor" else SENSOR_ONLY
+    if kinds & set(forbidden):
+        raise ValueError(f"{where}.kind: {sorted(kinds & set(forbidden))} do not apply to the "
+                         f"{channel} channel")
+    onset = parse_dist(table.get("onset", 0.0), f"{where}.onset")
+    if kinds - {"none"}:
+        require_within(onset, f"{where}.onset (before t_final)", 0.0, t_final, high_open=True)
+    duration = parse_dist(table.get("duration", math.inf), f"{where}.duration")
+    require_within(duration, f"{where}.duration", 0.0, low_open=True)
+    magnitude = _magnitudes(table.get("magnitude", 0.0), f"{where}.magnitude", kinds)
+    frequency = parse_dist(table.get("frequency", 0.0), f"{where}.frequency")
+    edge = parse_dist(table.get("edge", 0.0), f"{where}.edge")
+    for key, value in (("frequency", frequency), ("edge", edge)):
+        require_within(value, f"{where}.{key}", 0.0)
+    return ChannelSpace(kind, onset, duration, magnitude, frequency, edge)
+
+
+def _magnitudes(value, where, kinds) -> tuple:
+    """One Dist for all kinds, or a table ``{kind = dist, ...}`` (missing kinds: 0)."""
+    per_kind = isinstance(value, dict) and "dist" not in value
+    if per_kind:
+        check_keys(value, FAULT_NAMES, where)
+        dists = [parse_dist(value.get(k, 0.0), f"{where}.{k}") for k in FAULT_NAMES]
+    else:
+        dists = [parse_dist(value, where)] * len(FAULT_NAMES)
+    if "loss_of_effectiveness" in kinds:
+        require_within(dists[FAULT_NAMES.index("loss_of_effectiveness")],
+                       f"{where} (loss_of_effectiveness: fraction)", 0.0, 1.0)
+    return tuple(dists)
+
+
+def _gains(table, base_dir) -> GainsSpec:
+    if table is None:
+        raise ValueError("[gains] is required: file = 'gains.npz', files = {dry = ..}, or "
+                         "design = 'theorem3'")
+    check_keys(table, ("file", "files", "design", "fa_update"), "[gains]")
+    given = [k for k in ("file", "files", "design") if k in table]
+    if len(given) != 1:
+        raise ValueError(f"[gains]: give exactly one of file, files, design (got {given})")
+    if "design" in table:
+        return GainsSpec(design=str(table["design"]), fa_update=str(table.get("fa_update",
+                                                                               "paper")))
+    files = table.get("files") or {p: table["file"] for p in PRESET_NAMES}
+    if not isinstance(files, dict):
+        raise ValueError("[gains].files must be a table {preset = path}")
+    check_keys(files, PRESET_NAMES, "[gains].files")
+    resolve = lambda p: str((Path(base_dir) / p).resolve()) if not Path(p).is_absolute() else p
+    return GainsSpec(files=tuple(sorted((k, resolve(v)) for k, v in files.items())))
+
+
+def _thresholds(table, base_dir) -> ThresholdSpec:
+    check_keys(table, THRESHOLD_KEYS, "[thresholds]")
+    if "values" in table:
+        values = table["values"]
+        if (not isinstance(values, list) or len(values) != 2
+                or not all(isinstance(v, (int, float)) and v > 0 for v in values)):
+            raise ValueError("[thresholds].values must be [J1_th, J2_th], both > 0")
+        return ThresholdSpec(values=(float(values[0]), float(values[1])))
+    if "file" in table:
+        path = Path(table["file"])
+        return ThresholdSpec(file=str(path if path.is_absolute() else Path(base_dir) / path))
+    mode = table.get("mode", "sup")
+    if mode not in THRESHOLD_MODES:
+        raise ValueError(f"[thresholds].mode must be one of {THRESHOLD_MODES}, got {mode!r}")
+    spec = ThresholdSpec(mode=mode, margin=_num(table, "margin", 1.5, "[thresholds]"),
+                         false_alarm_rate=_num(table, "false_alarm_rate", 0.01, "[thresholds]"),
+                         calibration_runs=_int(table.get("calibration_runs", 64),
+                                               "[thresholds].calibration_runs", 1, 10**7))
+    if mode == "sup" and not spec.margin >= 1.0:
+        raise ValueError(f"[thresholds].margin must be >= 1, got {spec.margin}")
+    if mode == "quantile" and not 0 < spec.false_alarm_rate < 1:
+        raise ValueError("[thresholds].false_alarm_rate must be in (0, 1)")
+    return spec
+
+
+def _space_json(space: SampleSpace) -> dict:
+    out = {"mass": dist_to_json(space.mass), "v0": dist_to_json(space.v0),
+           "runway": dist_to_json(space.runway, RUNWAY_NAMES),
+           "reported": "true_preset" if space.reported == REPORTED_TRUE
+           else PRESET_NAMES[space.reported],
+           "coefficients": {c: [m, dist_to_json(d)] for c, (m, d)
+                            in zip(COEFFICIENTS, space.coefficients)},
+           "target": "auto" if space.target is None else dist_to_json(space.target),
+           "noise_scale": dist_to_json(space.noise_scale),
+           "disturbance_scale": dist_to_json(space.disturbance_scale)}
+    for channel in ("sensor", "actuator"):
+        ch = getattr(space, channel)
+        out[channel] = {"kind": dist_to_json(ch.kind, FAULT_NAMES),
+                        **{k: dist_to_json(getattr(ch, k)) for k in ("onset", "duration",
+                                                                     "frequency", "edge")},
+                        "magnitude": {k: dist_to_json(d) for k, d in zip(FAULT_NAMES,
+                                                                          ch.magnitude)}}
+    return out
+
+
+__all__ = ["GainsSpec", "Study", "ThresholdSpec", "load_study", "parse_study", "fixed", "Dist",
+           "support"]

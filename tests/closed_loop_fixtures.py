@@ -1,0 +1,11 @@
+"""Shared, cached gains for closed-loop tests (synthesised once per session and variant)."""
+from functools import lru_cache
+
+from eabs_jax.params import make_params
+
+
+@lru_cache(maxsize=None)
+def gains(factorization="paper", design="theorem3", fa_update="paper"):
+    from synthesis import design_gains
+
+    return design_gains(make_params(), factorization, design=design, fa_update=fa_update).gains

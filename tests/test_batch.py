@@ -1,0 +1,110 @@
+"""Batch engine: sampling is a pure function of (seed, run index); rows are bitwise identical
+whatever the chunk size and the number of devices (4 host devices in a subprocess)."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+
+from eabs_jax.batch import (REPORTED_TRUE, ChannelSpace, ChunkRunner, SampleSpace, base_key,
+                            chunk_size_for, choice, fixed, normal, sample_run, to_columns,
+                            uniform)
+from eabs_jax.batch.distributions import draw
+from eabs_jax.closed_loop import LoopConfig
+
+SCRIPT = textwrap.dedent("""
+    import sys, numpy as np, jax
+    jax.config.update("jax_enable_x64", True)
+    from eabs_jax.batch import *
+    from eabs_jax.closed_loop import LoopConfig, default_evaluation
+    from eabs_jax.params import make_params
+    from synthesis import design_gains
+    kinds = choice([0, 1, 3, 4])
+    space = SampleSpace(uniform(4500, 5500), uniform(55, 72), choice([0, 1, 2, 3]), REPORTED_TRUE,
+                        (("scale", uniform(0.9, 1.1)), ("scale", fixed(1.0)),
+                         ("scale", uniform(0.9, 1.1)), ("scale", fixed(1.0))), None, fixed(1.0),
+                        fixed(1.0),
+                        ChannelSpace(kinds, uniform(0.6, 0.8), fixed(np.inf), (uniform(4, 8),) * 7,
+                                     fixed(1.0), fixed(0.0)),
+                        ChannelSpace(kinds, uniform(0.6, 0.8), fixed(0.5), (uniform(-8, -4),) * 7,
+                                     fixed(1.0), fixed(0.0)))
+    gains = stack_gains([design_gains(make_params(p), "paper").gains for p in PRESET_NAMES])
+    evaluation = default_evaluation(0.2, (1.0, 0.05), 0.4)
+    config = LoopConfig(window_capacity=202)
+    out = {}
+    for size in [int(s) for s in sys.argv[2].split(",")]:
+        runner = ChunkRunner(space, make_params(), gains, config, 1e-3, 1200, size, lane_width=4)
+        parts = [to_columns(*runner.run(base_key(7), c, evaluation)[1:])
+                 for c in chunks(np.arange(20), runner.chunk_size)]
+        for k in parts[0]:
+            out[f"{size}:{k}"] = np.concatenate([p[k] for p in parts])
+    out["devices"] = np.array(len(jax.local_devices()))
+    np.savez(sys.argv[1], **{k: (v.astype(str) if v.dtype == object else v) for k, v in out.items()})
+""")
+
+
+def _run(tmp_path, name, sizes, devices):
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    path = tmp_path / f"{name}.npz"
+    subprocess.run([sys.executable, "-c", SCRIPT, str(path), sizes], env=env, check=True,
+                   timeout=600)
+    return dict(np.load(path))
+
+
+def test_sampling_is_pure_in_index():
+    space = SampleSpace(normal(5000, 300, 4000, 6000), uniform(50, 72), choice([0, 1, 2, 3, 4]),
+                        REPORTED_TRUE, (("scale", uniform(0.9, 1.1)),) * 4, None, fixed(1.0),
+                        fixed(1.0), *(ChannelSpace(choice([0, 1]), uniform(1, 2), fixed(np.inf),
+                                                   (uniform(1, 2),) * 7, fixed(0.0), fixed(0.0)),)
+                        * 2)
+    batch = jax.vmap(lambda i: sample_run(space, base_key(5), i))(np.arange(50))
+    single = sample_run(space, base_key(5), 37)
+    for a, b in zip(jax.tree_util.tree_leaves(batch), jax.tree_util.tree_leaves(single)):
+        assert np.array_equal(np.asarray(a)[37], np.asarray(b))
+    mass = np.asarray(batch.mass)
+    assert mass.min() >= 4000 and mass.max() <= 6000
+    assert set(np.asarray(batch.runway).tolist()) <= {0, 1, 2, 3, 4}
+    # Burckhardt is reported as dry; the rest as themselves
+    assert np.all(np.asarray(batch.reported)[np.asarray(batch.runway) == 4] == 0)
+
+
+def test_choice_weights_and_fixed():
+    keys = jax.random.split(jax.random.PRNGKey(0), 4000)
+    draws = np.asarray(jax.vmap(lambda k: draw(choice([0, 1, 2], [1, 0, 3]), k))(keys))
+    assert set(draws.tolist()) == {0.0, 2.0}
+    assert abs((draws == 2).mean() - 0.75) < 0.03
+    assert float(draw(fixed(3.5), keys[0])) == 3.5
+
+
+def test_chunk_size_from_memory_budget():
+    config = LoopConfig(window_capacity=502)
+    size = chunk_size_for(64, config, unit=8, n_runs=10_000)
+    assert size % 8 == 0 and size >= 8
+    assert chunk_size_for(1e6, config, unit=8, n_runs=20) == 24  # no larger than needed
+    assert chunk_size_for(1e-3, config, unit=8, n_runs=20) == 8   # at least one unit
+
+
+def test_rows_identical_across_chunk_sizes_and_devices(tmp_path):
+    one = _run(tmp_path, "one", "4,12", 1)
+    four = _run(tmp_path, "four", "8,16", 4)
+    assert int(one["devices"]) == 1 and int(four["devices"]) == 4
+    columns = [k.split(":", 1)[1] for k in one if k.startswith("4:")]
+    for name in columns:
+        ref, ref4 = one[f"4:{name}"], four[f"8:{name}"]
+        exact = lambda a, b: np.array_equal(a, b, equal_nan=a.dtype.kind in "fc")
+        # bitwise across chunk sizes for a fixed device count (fixed lane width)
+        assert exact(ref, one["12:" + name]), name
+        assert exact(ref4, four["16:" + name]), name
+        # across device counts: bitwise for samples and decisions; float metrics have been
+        # seen to differ in the last bits (~5e-15 relative) between 1 and 4 host devices
+        if ref.dtype.kind == "f":
+            np.testing.assert_allclose(ref4, ref, rtol=1e-12, atol=0, equal_nan=True,
+                                       err_msg=name)
+        else:
+            assert exact(ref, ref4), name
+    assert np.isfinite(one["4:peak_J1"]).all()

@@ -1,0 +1,121 @@
+"""Closed loop: the paper's experiment (issue 4 Must-show), dt halving, jit/vmap/grad, input checks."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from closed_loop_fixtures import gains
+from eabs_jax.closed_loop import (LoopConfig, default_evaluation, make_scenario, paper_scenarios,
+                                  simulate, simulate_jit)
+from eabs_jax.faults import make_fault
+from eabs_jax.params import make_params
+from studies.reproduce import ReproduceOptions, run_reproduction
+
+PARAMS = make_params()
+
+
+@pytest.fixture(scope="module")
+def reproduction():
+    """Default configuration: paper factorisation, Theorem 3, estimate scheme (14 s runs)."""
+    options = ReproduceOptions(schemes=("estimate",), calibration_runs=4)
+    return run_reproduction(PARAMS, gains(), options, record=0)["summary"]
+
+
+def _ftc(summary, name):
+    return summary["scenarios"][name]["estimate"]["ftc"]
+
+
+def test_isolation_as_in_the_paper(reproduction):
+    expected = {"fault_free": (False, False), "a_actuator": (False, True),
+                "b_sensor": (True, False), "c_both": (True, True)}
+    for name, (sensor, actuator) in expected.items():
+        s = _ftc(reproduction, name)
+        assert (s["sensor_alarm"], s["actuator_alarm"]) == (sensor, actuator), name
+        if sensor:
+            assert 0.0 <= s["sensor_detect_time"] <= 0.5, name
+        if actuator:
+            assert 0.0 <= s["actuator_detect_time"] <= 0.5, name
+    assert reproduction["checks"]["estimate"]["isolation_as_paper"]
+
+
+def test_fault_estimates_follow_the_faults(reproduction):
+    a, b, c = (_ftc(reproduction, n) for n in ("a_actuator", "b_sensor", "c_both"))
+    assert a["fa_rms_error"] < 0.2 and c["fa_rms_error"] < 0.2
+    assert b["fs_rms_error"] < 0.2 and c["fs_rms_error"] < 0.2
+    # one estimate moves by < 10% of the other fault's size when only the other is present
+    assert a["peak_fs_hat"] < 0.1 * 8.0      # f_a = -8 A present, f_s absent (8 rad/s scale)
+    assert b["peak_fa_hat"] < 0.1 * 8.0      # f_s = 8 rad/s present, f_a absent (8 A scale)
+
+
+def test_ftc_keeps_the_wheel_rolling_and_the_distance(reproduction):
+    both, free = _ftc(reproduction, "c_both"), _ftc(reproduction, "fault_free")
+    assert both["max_slip_after_1s"] < 0.3 and not both["lockup"]
+    assert abs(both["stopping_distance"] / free["stopping_distance"] - 1.0) < 0.05
+    raw = reproduction["scenarios"]["c_both"]["estimate"]["no_ftc"]
+    assert raw["stopping_distance"] is None or raw["stopping_distance"] > 0  # reported, not asserted better
+
+
+def _short(dt, t_final=4.0):
+    fa = make_fault("pulse", onset=2.0, duration=1.0, magnitude=-8.0, channel="actuator")
+    fs = make_fault("oscillation", onset=1.5, magnitude=8.0, frequency=0.5)
+    scenario = make_scenario(sensor=fs, actuator=fa, noise_scale=0.0, disturbance_scale=0.0)
+    ev = default_evaluation(0.5, (0.5, 0.5), start=1.0)
+    return simulate(PARAMS, gains(), scenario, jax.random.PRNGKey(1), ev, dt, t_final,
+                    LoopConfig(window_capacity=int(0.5 / dt) + 2))
+
+
+def test_halving_dt_changes_metrics_by_less_than_one_percent():
+    """Documented check (README): noise off so both runs see the same signals."""
+    coarse, fine = _short(1e-3).metrics, _short(5e-4).metrics
+    for name in ("fs_rms_error", "fa_rms_error", "peak_J1", "peak_J2", "max_slip_after_1s",
+                 "peak_fs_hat", "peak_fa_hat"):
+        a, b = float(getattr(coarse, name)), float(getattr(fine, name))
+        assert abs(a - b) <= 0.01 * abs(b), (name, a, b)
+    for name in ("sensor_detect_delay", "actuator_detect_delay"):
+        a, b = float(getattr(coarse, name)), float(getattr(fine, name))
+        assert abs(a - b) <= max(0.01 * abs(b), 2e-3), (name, a, b)   # within a coarse step
+
+
+def test_vmap_over_keys_matches_single_runs():
+    scenario = paper_scenarios(3.0)["fault_free"]
+    ev = default_evaluation()
+    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    run = lambda k: simulate_jit(PARAMS, gains(), scenario, k, ev, 1e-3, 1500, LoopConfig())
+    batched = jax.vmap(run)(keys).metrics
+    single = run(keys[1]).metrics
+    np.testing.assert_allclose(batched.peak_J1[1], single.peak_J1, rtol=1e-10)
+    assert np.unique(np.asarray(batched.peak_J1)).size == 3     # different noise, different J
+
+
+def test_gradient_through_the_loop_matches_finite_differences():
+    scenario = paper_scenarios(2.0)["fault_free"]
+    ev = default_evaluation(start=0.5)
+    def loss(target):
+        sc = scenario._replace(target=target, noise_scale=0.0, disturbance_scale=0.0)
+        return simulate_jit(PARAMS, gains(), sc, jax.random.PRNGKey(0), ev, 1e-3, 1500,
+                            LoopConfig()).final.x[0]
+    g = jax.grad(loss)(0.1)
+    fd = (loss(0.1 + 1e-5) - loss(0.1 - 1e-5)) / 2e-5
+    assert np.isfinite(g) and abs(g - fd) <= 1e-4 * abs(fd)
+    assert g < 0    # more slip target, more braking, lower speed
+
+
+@pytest.mark.parametrize("build, match", [
+    (lambda: make_fault("spike"), "unknown fault kind"),
+    (lambda: make_fault("bias", magnitude=np.nan, channel="actuator"), "magnitude"),
+    (lambda: simulate(PARAMS, gains(), make_scenario(actuator=make_fault(
+        "bias", onset=30.0, magnitude=-1.0, channel="actuator")), t_final=14.0), "horizon"),
+    (lambda: simulate(PARAMS, gains(), make_scenario(), dt=-1e-3), "dt"),
+    (lambda: simulate(PARAMS, gains(), make_scenario(), config=LoopConfig(scheme="magic")),
+     "scheme"),
+    (lambda: simulate(PARAMS, gains(), make_scenario(),
+                      gains_meta={"factorization": "slip"}), "factorisation"),
+    (lambda: simulate(PARAMS, gains(), make_scenario(),
+                      gains_meta={"factorization": "paper", "params_hash": "0" * 64}),
+     "another parameter set"),
+    (lambda: simulate(PARAMS, gains()._replace(K=jnp.zeros((8, 1, 3))), make_scenario()),
+     "gains.K"),
+])
+def test_bad_scenario_input_is_refused(build, match):
+    with pytest.raises(ValueError, match=match):
+        build()
