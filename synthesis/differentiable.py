@@ -1,0 +1,364 @@
+"""Differentiable observer synthesis: a barrier-regularised SDP whose solution is unique and
+smooth in the LMI scalars, differentiated implicitly (issue 6).
+
+A feasibility problem has no derivative (its "solution" is whatever point the interior-point
+method stops at), and a plain linear objective (``min tr P``) has a non-unique optimal face.
+Here the bounded-real LMIs of Theorem 1 (18) or Theorem 2 (25) (the error systems of
+:mod:`synthesis.lmi_blocks`, the same as :mod:`synthesis.observer_design`) are posed as the
+strictly convex, smooth problem (the "analytic centre" form)::
+
+    minimise  Phi(x; theta) = tr(P)/p_min + reg/p_min^2 sum_q ||Gbar_q||_F^2
+                              - mu sum_i log det(-F_i(x; theta))
+
+over ``x = (P, Gbar_1..8)``, with the constraint matrices ``F_i <= 0`` of the design:
+
+    L_q(P, Gbar_q; eps) + delta I                       (18)/(25), every vertex q
+    [[-r P, P X_q], [*, -r P]] + delta I                disk |lambda| <= r
+    R'(He(P X_q) + 2 alpha P) R + delta I               decay (fixed modes exempt, R'P V0 = 0)
+    p_min I - P                                         normalisation P >= p_min I
+
+(``P X_q = P A0_q - Gbar_q Cm``; ``R'P V0 = 0`` is imposed by construction,
+``P = V0 p0 V0' + R P_R R'``).  ``Phi`` is strictly convex on the interior of the LMI set and
+bounded below, so its minimiser ``x*(theta)`` is unique, strictly feasible (every LMI holds
+with a margin, so the independent certificate passes) and smooth in
+``theta = (log eps, log r)``: ``dx*/dtheta = -(d2Phi/dx2)^-1 d2Phi/dx dtheta`` (implicit
+function theorem on the stationarity condition, exact to Newton's tolerance).  ``mu -> 0``
+recovers ``min tr P`` on the LMI set.  The minimiser is found by damped Newton in JAX from a
+strictly feasible start (the previous solution, or a cvxpy + Clarabel feasibility solve with
+a margin); if none exists the scalars are infeasible and :class:`SynthesisError` is raised
+(the tuner rejects the step).  Gains are recomputed from ``x`` in JAX
+(``Gamma_q = P^-1 Gbar_q``, unscaled to SI), so the chain rule reaches the simulation.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cvxpy as cp
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from synthesis.errors import SynthesisError
+from synthesis.lmi_blocks import thm1_system, thm2_system
+from synthesis.region import (Region, check_fixed_modes, complement, default_observer_region,
+                              fixed_subspace)
+from synthesis.scaling import ScaledModel
+
+#: Scalars the layer differentiates in (log space), in this order.
+SCALARS = ("eps", "radius")
+THEOREMS = ("theorem1", "theorem2")
+
+
+@dataclass(frozen=True)
+class LayerSpec:
+    """Static description of the regularised design.
+
+    ``theorem``: ``theorem1`` (Observer 1, W1) or ``theorem2`` (Observer 2, W2/V2, f_a
+    self-term ``rho``).  ``mu`` is the barrier weight, ``reg`` weighs the gain term,
+    ``p_min`` the normalisation ``P >= p_min I``, ``decay`` the region's decay rate (1/s),
+    ``delta`` the strictness margin of every LMI.
+    """
+
+    theorem: str = "theorem2"
+    rho: float = 1.0
+    mu: float = 1e-2
+    reg: float = 1e-6
+    p_min: float = 1e-3
+    decay: float = 10.0
+    delta: float = 1e-6
+
+    def validated(self) -> "LayerSpec":
+        if self.theorem not in THEOREMS:
+            raise ValueError(f"layer theorem must be one of {THEOREMS}, got {self.theorem!r}")
+        for name in ("mu", "p_min", "delta"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"layer {name} must be > 0, got {getattr(self, name)}")
+        if self.reg < 0 or self.decay < 0:
+            raise ValueError("layer reg and decay must be >= 0")
+        return self
+
+
+@dataclass
+class LayerSolution:
+    """Solution at ``theta``: flat variables ``x``, ``dx/dtheta`` (n_x, 2), P, Gamma (scaled),
+    SI gains, Newton's final decrement and iteration count."""
+
+    theta: np.ndarray
+    x: np.ndarray
+    dx_dtheta: np.ndarray
+    P: np.ndarray
+    Gamma: np.ndarray
+    W: np.ndarray
+    V: np.ndarray | None
+    status: str
+    newton_decrement: float
+    info: dict = field(default_factory=dict)
+
+    @property
+    def scalars(self) -> dict:
+        return dict(zip(SCALARS, np.exp(self.theta).tolist()))
+
+
+def _sym_from_vec(v, n):
+    iu = np.triu_indices(n)
+    M = jnp.zeros((n, n), v.dtype).at[iu].set(v)
+    return M + M.T - jnp.diag(jnp.diag(M))
+
+
+class RegularisedObserverSDP:
+    """The barrier-regularised SDP of one observer theorem on a :class:`ScaledModel`."""
+
+    def __init__(self, M: ScaledModel, spec: LayerSpec = LayerSpec()):
+        self.M, self.spec = M, spec.validated()
+        if spec.theorem == "theorem1":
+            self.systems = [thm1_system(M, q) for q in range(M.n_rules)]
+        else:
+            self.systems = [thm2_system(M, q, spec.rho) for q in range(M.n_rules)]
+        s0 = self.systems[0]
+        self.n, self.n_y = s0.A0.shape[0], s0.Cm.shape[0]
+        self.n_rules = len(self.systems)
+        self.V0, lambdas = fixed_subspace([s.A0 for s in self.systems], s0.Cm)
+        reason = check_fixed_modes(spec.theorem, Region(None, spec.decay), lambdas)
+        if reason:
+            raise SynthesisError(spec.theorem, reason)
+        self.R = complement(self.V0)
+        self.k0, self.kR = self.V0.shape[1], self.R.shape[1]
+        self.n_P = self.k0 * (self.k0 + 1) // 2 + self.kR * (self.kR + 1) // 2
+        self.n_x = self.n_P + self.n_rules * self.n * self.n_y
+        self.floor = float(max(np.linalg.norm(s.Dz, 2) ** 2 for s in self.systems))
+        self._fns = None
+        self._stack = (np.stack([s.A0 for s in self.systems]), np.stack([s.E0 for s in self.systems]))
+        for s in self.systems[1:]:
+            for name in ("Cm", "Dm", "Cz", "Dz"):
+                if not np.array_equal(getattr(s, name), getattr(s0, name)):
+                    raise ValueError(f"vertex error systems differ in {name}")
+        self.last: LayerSolution | None = None
+        self._cache: dict = {}
+
+    # ------------------------------------------------------------------ shared builder
+    def _mats(self, P, Gs, eps, r, block):
+        """Constraint matrices ``F_i`` (each must be <= 0); the same for cvxpy and JAX."""
+        sp, n = self.spec, self.n
+        out = []
+        for s, G in zip(self.systems, Gs):
+            PX = P @ s.A0 - G @ s.Cm
+            t12 = P @ s.E0 - G @ s.Dm + s.Cz.T @ s.Dz
+            n_w = s.E0.shape[1]
+            L = block([[PX + PX.T + s.Cz.T @ s.Cz, t12],
+                       [t12.T, -eps * np.eye(n_w) + s.Dz.T @ s.Dz]])
+            out.append(L + sp.delta * np.eye(n + n_w))
+            out.append(block([[-r * P, PX], [PX.T, -r * P]]) + sp.delta * np.eye(2 * n))
+            if sp.decay > 0:
+                R = self.R
+                out.append(R.T @ (PX + PX.T + 2 * sp.decay * P) @ R + sp.delta * np.eye(self.kR))
+        out.append(sp.p_min * np.eye(n) - P)
+        return [0.5 * (F + F.T) for F in out]
+
+    # ------------------------------------------------------------------ JAX side
+    def unpack(self, x):
+        k0, kR, n = self.k0, self.kR, self.n
+        m0 = k0 * (k0 + 1) // 2
+        P = (self.R @ _sym_from_vec(x[m0:self.n_P], kR) @ self.R.T)
+        if k0:
+            P = P + self.V0 @ _sym_from_vec(x[:m0], k0) @ self.V0.T
+        G = x[self.n_P:].reshape(self.n_rules, n, self.n_y)
+        return P, G
+
+    def pack(self, P, G):
+        m = [(self.V0.T @ P @ self.V0)[np.triu_indices(self.k0)]] if self.k0 else []
+        m.append((self.R.T @ P @ self.R)[np.triu_indices(self.kR)])
+        return np.concatenate(m + [np.asarray(G).ravel()])
+
+    def constraint_mats(self, x, theta):
+        P, G = self.unpack(x)
+        return self._mats(P, list(G), jnp.exp(theta[0]), jnp.exp(theta[1]), jnp.block)
+
+    def _vertex_mats(self, P, G, eps, r):
+        """The vertex LMIs batched over q (vmap): (BRL, disk, decay) stacks."""
+        sp, n = self.spec, self.n
+        A0, E0 = self._stack
+
+        def one(A0q, E0q, Gq):
+            s = self.systems[0]
+            PX = P @ A0q - Gq @ s.Cm
+            t12 = P @ E0q - Gq @ s.Dm + s.Cz.T @ s.Dz
+            n_w = E0q.shape[1]
+            L = jnp.block([[PX + PX.T + s.Cz.T @ s.Cz, t12],
+                           [t12.T, -eps * jnp.eye(n_w) + s.Dz.T @ s.Dz]]) + sp.delta * jnp.eye(n + n_w)
+            D = jnp.block([[-r * P, PX], [PX.T, -r * P]]) + sp.delta * jnp.eye(2 * n)
+            R = self.R
+            Dc = R.T @ (PX + PX.T + 2 * sp.decay * P) @ R + sp.delta * jnp.eye(self.kR)
+            sym = lambda F: 0.5 * (F + F.T)
+            return sym(L), sym(D), sym(Dc)
+
+        return jax.vmap(one)(A0, E0, G)
+
+    def potential(self, x, theta):
+        """``Phi(x; theta)`` (+inf outside the interior; Cholesky decides)."""
+        sp = self.spec
+        P, G = self.unpack(x)
+        eps, r = jnp.exp(theta[0]), jnp.exp(theta[1])
+        L, D, Dc = self._vertex_mats(P, G, eps, r)
+        blocks = [L, D] + ([Dc] if sp.decay > 0 else []) + [(P - sp.p_min * jnp.eye(self.n))[None]]
+        val = jnp.trace(P) / sp.p_min + sp.reg / sp.p_min**2 * jnp.sum(G**2)
+        bad = jnp.zeros((), bool)
+        for i, F in enumerate(blocks):
+            S = F if i == len(blocks) - 1 else -F      # S must be positive definite
+            c = jnp.linalg.cholesky(S)
+            d = jnp.diagonal(c, axis1=-2, axis2=-1)
+            bad = bad | jnp.any(~jnp.isfinite(d)) | jnp.any(d <= 0)
+            val = val - sp.mu * 2.0 * jnp.sum(jnp.log(jnp.where(d > 0, d, 1.0)))
+        return jnp.where(bad, jnp.inf, val)
+
+    def min_margin(self, x, theta):
+        """Smallest eigenvalue of every ``-F_i`` (> 0: strictly feasible)."""
+        P, G = self.unpack(x)
+        L, D, Dc = self._vertex_mats(P, G, jnp.exp(theta[0]), jnp.exp(theta[1]))
+        eigs = [jnp.min(jnp.linalg.eigvalsh(-L)), jnp.min(jnp.linalg.eigvalsh(-D)),
+                jnp.min(jnp.linalg.eigvalsh(P - self.spec.p_min * jnp.eye(self.n)))]
+        if self.spec.decay > 0:
+            eigs.append(jnp.min(jnp.linalg.eigvalsh(-Dc)))
+        return jnp.min(jnp.stack(eigs))
+
+    def _compiled(self):
+        if self._fns is None:
+            phi = jax.jit(self.potential)
+            grad = jax.jit(jax.grad(self.potential))
+            hess = jax.jit(jax.hessian(self.potential))
+            cross = jax.jit(jax.jacfwd(jax.grad(self.potential), argnums=1))
+            min_eig = jax.jit(self.min_margin)
+            self._fns = (phi, grad, hess, cross, min_eig)
+        return self._fns
+
+    # ------------------------------------------------------------------ feasible start
+    def feasible_start(self, theta, margin: float = 1e-5) -> np.ndarray:
+        """Strictly feasible ``x`` at ``theta`` from cvxpy + Clarabel (every ``F_i <= -margin I``)."""
+        eps, r = np.exp(np.asarray(theta, float))
+        n, n_y = self.n, self.n_y
+        P = cp.Variable((n, n), symmetric=True)
+        Gs = [cp.Variable((n, n_y)) for _ in range(self.n_rules)]
+        cons = [F << -margin * np.eye(F.shape[0]) for F in self._mats(P, Gs, eps, r, cp.bmat)]
+        if self.k0:
+            cons.append(self.R.T @ P @ self.V0 == 0)
+        prob = cp.Problem(cp.Minimize(0), cons)
+        try:
+            prob.solve(solver="CLARABEL")
+            status = prob.status
+        except cp.error.SolverError as err:
+            status = f"solver_error ({err})"
+        if status != "optimal" or P.value is None:
+            raise SynthesisError(self.spec.theorem, f"no strictly feasible point at eps={eps:g}, "
+                                                    f"r={r:g} (cvxpy/Clarabel status {status})")
+        return self.pack(P.value, np.stack([G.value for G in Gs]))
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, theta, x0=None, tol: float = 1e-18, max_iter: int = 200) -> LayerSolution:
+        """Minimise ``Phi`` at ``theta = (log eps, log r)`` by damped Newton and differentiate."""
+        theta = np.asarray(theta, float).reshape(len(SCALARS))
+        eps, r = np.exp(theta)
+        if not eps > self.floor:
+            raise SynthesisError(self.spec.theorem, f"eps = {eps:g} is not above the "
+                                                    f"feedthrough floor {self.floor:g}")
+        phi, grad, hess, cross, min_eig = self._compiled()
+        th = jnp.asarray(theta)
+        if x0 is None or not float(min_eig(jnp.asarray(x0), th)) > 0:
+            x0 = self.feasible_start(theta)
+        x = jnp.asarray(x0, float)
+        f = float(phi(x, th))
+        dec = np.inf
+        for it in range(max_iter):
+            g, H = np.asarray(grad(x, th)), np.asarray(hess(x, th))
+            try:
+                c = np.linalg.cholesky(H)
+                step = -np.linalg.solve(c.T, np.linalg.solve(c, g))
+            except np.linalg.LinAlgError:
+                step = -np.linalg.lstsq(H, g, rcond=None)[0]
+            dec = float(-g @ step)
+            if dec < tol * max(1.0, abs(f)):
+                break
+            t = 1.0
+            while t > 1e-12:
+                xn = x + t * step
+                fn = float(phi(xn, th))
+                if np.isfinite(fn) and fn <= f - 0.25 * t * dec:
+                    break
+                t *= 0.5
+            else:
+                break
+            x, f = xn, fn
+        H = np.asarray(hess(x, th))
+        dx = -np.linalg.solve(H, np.asarray(cross(x, th)))
+        P, G = self.unpack(x)
+        P, G = np.asarray(P), np.asarray(G)
+        Gamma = np.stack([np.linalg.solve(P, Gq) for Gq in G])
+        W, V = self.si_gains(x)
+        status = "optimal" if dec < 1e-10 * max(1.0, abs(f)) else "inaccurate"
+        return LayerSolution(theta, np.asarray(x), dx, P, Gamma, np.asarray(W),
+                             None if V is None else np.asarray(V), status, dec,
+                             {"iterations": it, "potential": f,
+                              "min_margin": float(min_eig(x, th))})
+
+    def si_gains(self, x):
+        """SI gains from the flat solution (JAX, differentiable): W (8, n_xb, n_y), V or None."""
+        P, G = self.unpack(x)
+        Gamma = jnp.linalg.solve(P[None], G)
+        sc = self.M.scaling
+        n_xb = self.M.S.shape[0]
+        W = jnp.einsum("ij,qjk,kl->qil", np.linalg.inv(sc.Txb), Gamma[:, :n_xb, :], sc.Ty)
+        if self.spec.theorem == "theorem1":
+            return W, None
+        V = jnp.einsum("ij,qjk,kl->qil", np.linalg.inv(sc.Tfa), Gamma[:, n_xb:, :], sc.Ty)
+        return W, V
+
+    # ------------------------------------------------------------------ the layer
+    def cached_solve(self, theta) -> LayerSolution:
+        key = tuple(np.asarray(theta, float).tolist())
+        if key not in self._cache:
+            if len(self._cache) > 16:
+                self._cache.clear()
+            x0 = None if self.last is None else self.last.x
+            self._cache[key] = self.solve(theta, x0=x0)
+        self.last = self._cache[key]
+        return self.last
+
+    def layer(self):
+        """``theta -> x*`` as a ``jax.custom_vjp`` (call outside ``jit``: the forward is a
+        Newton solve on concrete values)."""
+        sdp = self
+
+        @jax.custom_vjp
+        def f(theta):
+            return jnp.asarray(sdp.cached_solve(np.asarray(theta)).x)
+
+        def fwd(theta):
+            sol = sdp.cached_solve(np.asarray(theta))
+            return jnp.asarray(sol.x), jnp.asarray(sol.dx_dtheta)
+
+        def bwd(dx, g):
+            return (g @ dx,)
+
+        f.defvjp(fwd, bwd)
+        return f
+
+    def gains_fn(self):
+        """``theta -> (W, V)`` in SI, differentiable (the forward solves the SDP)."""
+        layer = self.layer()
+        return lambda theta: self.si_gains(layer(theta))
+
+
+def default_theta(eps: float, region: Region | None = None) -> np.ndarray:
+    """``(log eps, log r)`` from an eps and the default observer disk radius."""
+    region = default_observer_region() if region is None else region
+    return np.log([eps, region.radius])
+
+
+def certify(sdp: RegularisedObserverSDP, sol: LayerSolution, margin: float = 1e-7):
+    """Independent certificate of the layer's SI gains (:mod:`synthesis.certificate`, via the
+    synthesis issue's ``certify_theorem1`` / ``certify_theorem2``), region = the layer's."""
+    eps, r = np.exp(sol.theta)
+    region = Region(radius=float(r), decay=sdp.spec.decay)
+    if sdp.spec.theorem == "theorem1":
+        from synthesis.theorem1 import certify_theorem1
+        return certify_theorem1(sdp.M, sol.W, sol.P, float(eps), region, margin)
+    from synthesis.theorem2 import certify_theorem2
+    return certify_theorem2(sdp.M, sol.W, sol.V, sol.P, float(eps), region, sdp.spec.rho, margin)

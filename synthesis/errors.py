@@ -1,0 +1,15 @@
+"""The one exception synthesis raises (a ``ValueError``, so ``eabs`` turns it into exit 2)."""
+from __future__ import annotations
+
+
+class SynthesisError(ValueError):
+    """An LMI design failed: infeasible request, solver failure or failed certificate.
+
+    The message always names the theorem and the reason (and, for certificates, the vertex
+    and block).
+    """
+
+    def __init__(self, theorem: str, reason: str):
+        self.theorem = theorem
+        self.reason = reason
+        super().__init__(f"{theorem}: {reason}")

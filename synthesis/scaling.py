@@ -1,0 +1,135 @@
+"""State / output / disturbance scaling and the scaled vertex data every theorem uses (SPEC 5).
+
+The solver sees ``x_s = Tx x`` (default: Pa in kN, wm in units of 10 rad/s, which balances the
+actuator block ``A34 ~ -A43 ~ 40``), ``y_s = Ty y`` (``Ty = Tx`` because ``C = I``), the sensor
+fault in rad/s and the actuator fault in A unscaled, and a disturbance normalised to unit
+level: ``w_d = Sw w_s`` with ``Sw = diag(sigma_tau, 1, 1, 1, 1)`` (the four noise channels of
+``D`` are already unit-variance).  All ``eps`` values and H-infinity levels refer to these
+scaled signals.  Gains are handed back in SI by :func:`unscale_gains`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from eabs_jax.gains import descriptor_matrices, output_equivalence
+from eabs_jax.ts import ts_model
+
+#: Default state scales (multiply SI values by these): v [m/s], w [rad/s], Pa [kN], wm [10 rad/s].
+DEFAULT_STATE_SCALE = (1.0, 1.0, 1e-3, 1e-1)
+
+
+@dataclass(frozen=True)
+class Scaling:
+    """Diagonal scalings ``x_s = Tx x``, ``y_s = Ty y``, ``f_s,s = Tfs f_s``, ``w_d = Sw w_s``."""
+
+    Tx: np.ndarray
+    Ty: np.ndarray
+    Tfs: np.ndarray
+    Tfa: np.ndarray
+    Sw: np.ndarray
+
+    @property
+    def Txb(self) -> np.ndarray:
+        """Scaling of the descriptor state ``xbar = [x; f_s]``."""
+        n_x, n_fs = self.Tx.shape[0], self.Tfs.shape[0]
+        out = np.zeros((n_x + n_fs, n_x + n_fs))
+        out[:n_x, :n_x], out[n_x:, n_x:] = self.Tx, self.Tfs
+        return out
+
+
+@dataclass(frozen=True)
+class ScaledModel:
+    """Scaled vertex data: ``A (8,n,n)``, ``B, C, G, H, E, D`` and the descriptor matrices."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    G: np.ndarray
+    H: np.ndarray
+    E: np.ndarray
+    D: np.ndarray
+    S: np.ndarray
+    Q: np.ndarray
+    Tbar: np.ndarray
+    Cbar: np.ndarray
+    scaling: Scaling
+    factorization: str
+    S_si: np.ndarray
+    Q_si: np.ndarray
+
+    @property
+    def n_rules(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def Abar(self) -> np.ndarray:
+        """``Abar_q = [A_q O]`` (section III-A), (8, n_x, n_xb)."""
+        n_fs = self.G.shape[1]
+        return np.concatenate([self.A, np.zeros(self.A.shape[:2] + (n_fs,))], axis=2)
+
+
+def make_scaling(n_fs: int = 1, n_fa: int = 1, state_scale=DEFAULT_STATE_SCALE,
+                 sigma_tau: float = 1.0) -> Scaling:
+    Tx = np.diag(np.asarray(state_scale, float))
+    Sw = np.eye(5)
+    Sw[0, 0] = float(sigma_tau) if sigma_tau > 0 else 1.0
+    return Scaling(Tx=Tx, Ty=Tx.copy(), Tfs=np.eye(n_fs), Tfa=np.eye(n_fa), Sw=Sw)
+
+
+def default_state_scale(params, factorization: str):
+    """:data:`DEFAULT_STATE_SCALE` for both factorisations (balancing w against v in the slip
+    factorisation was tried and made the solver's numerics worse)."""
+    return DEFAULT_STATE_SCALE
+
+
+def scaled_model(params, factorization: str = "paper", G=None, H=None,
+                 state_scale=None, normalise_disturbance: bool = True) -> ScaledModel:
+    """Vertex matrices of ``eabs_jax.ts.ts_model`` in the solver's scaled coordinates.
+
+    ``S, Q`` come from :func:`eabs_jax.gains.output_equivalence` in SI and are transformed
+    (``S_s = Txb S Tx^-1``, ``Q_s = Txb Q Ty^-1``), so ``S_s Tbar + Q_s Cbar_s = I`` still holds.
+    """
+    m = ts_model(params, factorization, G=G, H=H)
+    if state_scale is None:
+        state_scale = default_state_scale(params, factorization)
+    A, B, C = (np.asarray(a, float) for a in (m.A, m.B, m.C))
+    Gm, Hm, E, D = (np.asarray(a, float) for a in (m.G, m.H, m.E, m.D))
+    sc = make_scaling(Gm.shape[1], Hm.shape[1], state_scale,
+                      float(params.sigma_tau) if normalise_disturbance else 1.0)
+    Tx, Ty, Txb = sc.Tx, sc.Ty, sc.Txb
+    iTx, iTy, iTxb = (np.linalg.inv(T) for T in (Tx, Ty, Txb))
+    S_si, Q_si = output_equivalence(C, Gm)
+    Cs, Gs = Ty @ C @ iTx, Ty @ Gm @ np.linalg.inv(sc.Tfs)
+    Tbar, Cbar = descriptor_matrices(Cs, Gs)
+    return ScaledModel(
+        A=np.einsum("ij,qjk,kl->qil", Tx, A, iTx), B=Tx @ B,
+        C=Cs, G=Gs, H=Hm @ np.linalg.inv(sc.Tfa), E=Tx @ E @ sc.Sw, D=Ty @ D @ sc.Sw,
+        S=Txb @ S_si @ iTx, Q=Txb @ Q_si @ iTy, Tbar=Tbar, Cbar=Cbar, scaling=sc,
+        factorization=factorization, S_si=np.asarray(S_si), Q_si=np.asarray(Q_si))
+
+
+def unscale_observer(sc: Scaling, W_s, V_s=None):
+    """SI gains ``W = Txb^-1 W_s Ty`` (rule axis first) and ``V = Tfa^-1 V_s Ty``."""
+    W = np.einsum("ij,qjk,kl->qil", np.linalg.inv(sc.Txb), W_s, sc.Ty)
+    if V_s is None:
+        return W
+    return W, np.einsum("ij,qjk,kl->qil", np.linalg.inv(sc.Tfa), V_s, sc.Ty)
+
+
+def scale_observer(sc: Scaling, W, V=None):
+    """Inverse of :func:`unscale_observer` (used by the certificate)."""
+    W_s = np.einsum("ij,qjk,kl->qil", sc.Txb, np.asarray(W), np.linalg.inv(sc.Ty))
+    if V is None:
+        return W_s
+    return W_s, np.einsum("ij,qjk,kl->qil", sc.Tfa, np.asarray(V), np.linalg.inv(sc.Ty))
+
+
+def unscale_controller(sc: Scaling, K_s):
+    """``u = K_s x_s = K_s Tx x``: SI gain ``K = K_s Tx`` (u is not scaled)."""
+    return np.einsum("qij,jk->qik", K_s, sc.Tx)
+
+
+def scale_controller(sc: Scaling, K):
+    return np.einsum("qij,jk->qik", np.asarray(K), np.linalg.inv(sc.Tx))
