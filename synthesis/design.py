@@ -58,8 +58,13 @@ class DesignResult:
 
 def design_gains(params, factorization: str = "paper", design: str = "theorem3",
                  fa_update: str = "paper", controller_decay: float = CONTROLLER_DECAY,
-                 observer_decay: float | None = OBSERVER_DECAY, **options) -> DesignResult:
-    """Synthesise and certify a complete ``GainSet`` (raises ``SynthesisError`` if impossible)."""
+                 observer_decay: float | None = OBSERVER_DECAY, eps: float | None = None,
+                 observer_radius: float | None = None, **options) -> DesignResult:
+    """Synthesise and certify a complete ``GainSet`` (raises ``SynthesisError`` if impossible).
+
+    ``eps`` fixes eps_1 / eps_2 of Theorems 1-2 (default: minimised); ``observer_radius``
+    overrides the observer disk; ``options`` go to Theorem 4 (e.g. ``grid``).
+    """
     check_factorization(factorization)
     if design not in DESIGNS:
         raise ValueError(f"unknown design {design!r}; choose one of {DESIGNS}")
@@ -76,17 +81,19 @@ def design_gains(params, factorization: str = "paper", design: str = "theorem3",
         return parts[name]
 
     region = observer_region(M, observer_decay)
-    obs1 = timed("theorem1", solve_theorem1, M, region=region)
+    if observer_radius is not None:
+        region = Region(float(observer_radius), region.decay, region.exempt_fixed)
+    obs1 = timed("theorem1", solve_theorem1, M, eps=eps, region=region)
     if design == "theorem4":
         from synthesis.theorem4 import solve_theorem4
 
-        t4 = timed("theorem4", solve_theorem4, M, rho=rho, **options)
+        t4 = timed("theorem4", solve_theorem4, M, rho=rho, region_o=region, **options)
         K, W2, V2 = t4.K, t4.W, t4.V
     else:
         ctrl = timed("controller", design_controller, M, decay=controller_decay)
         K = ctrl.K
         if design == "theorem2":
-            obs2 = timed("theorem2", solve_theorem2, M, rho=rho, region=region)
+            obs2 = timed("theorem2", solve_theorem2, M, rho=rho, eps=eps, region=region)
         else:
             from synthesis.theorem3 import solve_theorem3
 

@@ -220,15 +220,74 @@ class RegularisedObserverSDP:
             eigs.append(jnp.min(jnp.linalg.eigvalsh(-Dc)))
         return jnp.min(jnp.stack(eigs))
 
+    def _families(self, x, theta):
+        """Stacks ``F`` (k, m, m) of the constraint matrices (each must be negative definite)."""
+        P, G = self.unpack(x)
+        L, D, Dc = self._vertex_mats(P, G, jnp.exp(theta[0]), jnp.exp(theta[1]))
+        fams = [L, D] + ([Dc] if self.spec.decay > 0 else [])
+        return fams + [(self.spec.p_min * jnp.eye(self.n) - P)[None]]
+
     def _compiled(self):
         if self._fns is None:
-            phi = jax.jit(self.potential)
-            grad = jax.jit(jax.grad(self.potential))
-            hess = jax.jit(jax.hessian(self.potential))
-            cross = jax.jit(jax.jacfwd(jax.grad(self.potential), argnums=1))
-            min_eig = jax.jit(self.min_margin)
-            self._fns = (phi, grad, hess, cross, min_eig)
+            zero = jnp.zeros(self.n_x)
+            fam0 = jax.jit(lambda th: self._families(zero, th))
+            famA = jax.jit(lambda th: jax.jacfwd(self._families)(zero, th))
+            dfam0 = jax.jit(jax.jacfwd(lambda th: self._families(zero, th)))
+            dfamA = jax.jit(jax.jacfwd(lambda th: jax.jacfwd(self._families)(zero, th)))
+            f0 = lambda x: (jnp.trace(self.unpack(x)[0]) / self.spec.p_min
+                            + self.spec.reg / self.spec.p_min**2 * jnp.sum(self.unpack(x)[1]**2))
+            g0 = np.asarray(jax.grad(f0)(zero))
+            H0 = np.asarray(jax.hessian(f0)(zero))
+            self._fns = (fam0, famA, dfam0, dfamA, g0, H0)
         return self._fns
+
+    def _affine(self, theta):
+        """``F(x) = F0 + A x`` per family at ``theta`` (the LMIs are affine in x)."""
+        fam0, famA = self._compiled()[:2]
+        th = jnp.asarray(theta)
+        return [np.asarray(F) for F in fam0(th)], [np.asarray(A) for A in famA(th)]
+
+    def _barrier(self, x, F0s, As, order=2):
+        """Value, gradient and Hessian of Phi (value inf outside the interior)."""
+        g0, H0 = self._compiled()[4:]
+        sp = self.spec
+        val = float(g0 @ x + 0.5 * x @ H0 @ x)
+        g = g0 + H0 @ x
+        H = H0.copy()
+        chols = []
+        for F0, A in zip(F0s, As):
+            S = -(F0 + A @ x)
+            try:
+                L = np.linalg.cholesky(S)
+            except np.linalg.LinAlgError:
+                return np.inf, None, None, None
+            chols.append(L)
+            val -= sp.mu * 2.0 * float(np.sum(np.log(np.diagonal(L, axis1=1, axis2=2))))
+            if order == 0:
+                continue
+            # T_j = L^-1 A_j L^-T; grad_j += mu tr(S^-1 A_j); hess_jk += mu <T_j, T_k>
+            Am = np.moveaxis(A, -1, 1)                     # (k, n_x, m, m)
+            Li = np.linalg.inv(L)[:, None]
+            T = Li @ Am @ np.swapaxes(Li, -1, -2)
+            g += sp.mu * np.einsum("kjaa->j", T)
+            Tf = T.reshape(T.shape[0], T.shape[1], -1)
+            H += sp.mu * np.einsum("kja,kla->jl", Tf, Tf)
+        return val, g, H, chols
+
+    def _cross(self, x, theta, F0s, As):
+        """``d grad Phi / d theta`` (n_x, 2)."""
+        dfam0, dfamA = self._compiled()[2:4]
+        th = jnp.asarray(theta)
+        dF0s, dAs = dfam0(th), dfamA(th)
+        out = np.zeros((self.n_x, len(SCALARS)))
+        for F0, A, dF0, dA in zip(F0s, As, dF0s, dAs):
+            dF0, dA = np.asarray(dF0), np.asarray(dA)      # (k,m,m,2), (k,m,m,n_x,2)
+            Si = np.linalg.inv(-(F0 + A @ x))
+            dF = dF0 + np.einsum("kabjl,j->kabl", dA, x)
+            # tr(S^-1 dA_j) + tr(S^-1 dF S^-1 A_j)
+            out += self.spec.mu * (np.einsum("kba,kabjl->jl", Si, dA)
+                                   + np.einsum("kab,kbcl,kcd,kdaj->jl", Si, dF, Si, A))
+        return out
 
     # ------------------------------------------------------------------ feasible start
     def feasible_start(self, theta, margin: float = 1e-5) -> np.ndarray:
@@ -259,44 +318,39 @@ class RegularisedObserverSDP:
         if not eps > self.floor:
             raise SynthesisError(self.spec.theorem, f"eps = {eps:g} is not above the "
                                                     f"feedthrough floor {self.floor:g}")
-        phi, grad, hess, cross, min_eig = self._compiled()
-        th = jnp.asarray(theta)
-        if x0 is None or not float(min_eig(jnp.asarray(x0), th)) > 0:
+        F0s, As = self._affine(theta)
+        feasible = lambda z: all(np.all(np.linalg.eigvalsh(-(F0 + A @ z)) > 0)
+                                 for F0, A in zip(F0s, As))
+        if x0 is None or not feasible(np.asarray(x0)):
             x0 = self.feasible_start(theta)
-        x = jnp.asarray(x0, float)
-        f = float(phi(x, th))
-        dec = np.inf
+        x = np.asarray(x0, float)
+        f, g, H, _ = self._barrier(x, F0s, As)
+        dec, it = np.inf, 0
         for it in range(max_iter):
-            g, H = np.asarray(grad(x, th)), np.asarray(hess(x, th))
-            try:
-                c = np.linalg.cholesky(H)
-                step = -np.linalg.solve(c.T, np.linalg.solve(c, g))
-            except np.linalg.LinAlgError:
-                step = -np.linalg.lstsq(H, g, rcond=None)[0]
+            step = -np.linalg.solve(H, g)
             dec = float(-g @ step)
             if dec < tol * max(1.0, abs(f)):
                 break
             t = 1.0
-            while t > 1e-12:
-                xn = x + t * step
-                fn = float(phi(xn, th))
+            while t > 1e-14:
+                fn = self._barrier(x + t * step, F0s, As, order=0)[0]
                 if np.isfinite(fn) and fn <= f - 0.25 * t * dec:
                     break
                 t *= 0.5
             else:
                 break
-            x, f = xn, fn
-        H = np.asarray(hess(x, th))
-        dx = -np.linalg.solve(H, np.asarray(cross(x, th)))
-        P, G = self.unpack(x)
+            x = x + t * step
+            f, g, H, _ = self._barrier(x, F0s, As)
+        dx = -np.linalg.solve(H, self._cross(x, theta, F0s, As))
+        margin = min(float(np.linalg.eigvalsh(-(F0 + A @ x)).min()) for F0, A in zip(F0s, As))
+        P, G = self.unpack(jnp.asarray(x))
         P, G = np.asarray(P), np.asarray(G)
         Gamma = np.stack([np.linalg.solve(P, Gq) for Gq in G])
-        W, V = self.si_gains(x)
-        status = "optimal" if dec < 1e-10 * max(1.0, abs(f)) else "inaccurate"
-        return LayerSolution(theta, np.asarray(x), dx, P, Gamma, np.asarray(W),
+        W, V = self.si_gains(jnp.asarray(x))
+        status = "optimal" if dec < 1e-9 * max(1.0, abs(f)) else "inaccurate"
+        return LayerSolution(theta, x, dx, P, Gamma, np.asarray(W),
                              None if V is None else np.asarray(V), status, dec,
-                             {"iterations": it, "potential": f,
-                              "min_margin": float(min_eig(x, th))})
+                             {"iterations": it, "potential": f, "min_margin": margin})
 
     def si_gains(self, x):
         """SI gains from the flat solution (JAX, differentiable): W (8, n_xb, n_y), V or None."""

@@ -1,0 +1,255 @@
+"""Theorem 4, LMIs (31)-(32): one-step design of K_q, W_q, V_q (typos fixed, SPEC 5).
+
+For given ``(gamma, theta_1, theta_2)`` the conditions are jointly linear in
+``Pb_d1 = P_d1^-1``, ``P_d2``, ``P_d3``, ``Kb_q``, ``Gb_q = [Wb_q; Vb_q]`` and ``eps_41``,
+``eps_42``; ``eps_4 = eps_41 + eps_42`` is minimised.  The non-convex scalars are searched on a
+log grid and every grid point's status and eps are reported.  Gains:
+``K_q = Kb_q Pb_d1^-1``, ``[W_q; V_q] = P_d2^-1 Gb_q``.
+
+Restrictions (SPEC 5), in the strongest form: the speed tracking error is eliminated.  With the
+reference ``v_r = v_hat`` (SPEC 4), ``e_r,v = v - v_hat`` *is* the observer's speed error
+``e_x,v``, so the tracking error is ``e_rr = [w, Pa, wm] - x_r,rr`` with
+``d e_rr = (A_rr + B_r K_r) e_rr + N e_x + B_r H e_f + [E_r I] omega_breve``,
+``N = [A_rv, -B_r K_r]`` on ``e_x = [e_v; e_x,rr]``; K has a zero speed column.  Posed with
+the full 4-state ``e_r`` as printed, the uncontrollable speed mode (-0.005 1/s) coupled into the
+wheel row by ``A21`` (up to ~500 1/s in scaled units) makes (31) numerically infeasible
+(Clarabel fails at every grid point, SCS ends "inaccurate").  The e_x weight of the
+decomposition (36) is ``Y_x = diag(y_v, P_d1,rr)`` (y_v a free scalar), so that the congruence
+``diag(Pb_r, diag(1, Pb_r), I, I)`` keeps every block linear.  Pole regions: the controller disk/decay (decay on
+[w, Pa, wm]) in the dual variables, the observer disk/decay in the primal ones.
+The certificate re-checks Theta_1, Theta_2 of (40)-(41), which (31)-(32) imply by congruence
+and Schur complements, with the recovered gains, plus P > 0 and Hurwitz vertex matrices.
+"""
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+
+import cvxpy as cp
+import numpy as np
+
+from synthesis.controller import CONTROLLED
+from synthesis.errors import SynthesisError
+from synthesis.lmi_blocks import (Thm4Data, _I_eps, blkdiag, bmat, he, sym, thm4_data,
+                                  zeros)
+from synthesis.region import (Region, default_controller_region, dual_region, fixed_subspace,
+                              in_region, primal_region)
+from synthesis.scaling import ScaledModel, unscale_controller, unscale_observer
+from synthesis.solve import solve
+
+NAME = "Theorem 4"
+TRACKED = (1, 2, 3)
+#: Default scalar grid (gamma, theta_1, theta_2): 2 x 3 x 2 points.
+DEFAULT_GRID = {"gamma": (1.0, 10.0), "theta1": (0.01, 0.1, 1.0), "theta2": (0.1, 1.0)}
+
+
+@dataclass
+class Theorem4Result:
+    """Best certified grid point: SI gains, scalars, eps_4 and the grid table."""
+
+    K: np.ndarray
+    W: np.ndarray
+    V: np.ndarray
+    scalars: dict
+    eps: float
+    lmi_margin: float
+    grid: list = field(default_factory=list)   # one dict per grid point
+    spectra: dict = field(default_factory=dict)
+    time_s: float = 0.0
+
+
+R_IDX = np.asarray(CONTROLLED)
+
+
+def reduced_blocks(d: Thm4Data):
+    """``A_rr, A_rv, B_r, E_breve_r`` of the speed-eliminated tracking error."""
+    A_rr = d.A[np.ix_(R_IDX, R_IDX)]
+    A_rv = d.A[R_IDX, :1]
+    B_r = d.B[R_IDX]
+    E_r = d.Ebr[R_IDX][:, :d.Ebr.shape[1] - d.n_x]
+    n_r = len(R_IDX)
+    Ebr = np.hstack([E_r, np.eye(n_r)])        # omega_breve = [omega, omega_x,rr]
+    return A_rr, A_rv, B_r, Ebr
+
+
+def lmi1_reduced(d: Thm4Data, Pb, Kb, y_v, P3, gamma, th1, th2, eps41):
+    """(31) for the speed-eliminated tracking error (variables Pb = Pb_d1,rr, Kb = K_r Pb)."""
+    A_rr, A_rv, B_r, Ebr = reduced_blocks(d)
+    n_r, n_x, n_fa = len(R_IDX), d.n_x, d.n_fa
+    n_br = Ebr.shape[1]
+    C = np.eye(n_r)                             # tracked output = e_rr
+    D1 = np.hstack([d.D1[:, :d.D1.shape[1] - n_x], zeros(n_r, n_r)])
+    N = cp.hstack([A_rv, -B_r @ Kb]) if isinstance(Kb, cp.Expression) else np.hstack(
+        [A_rv, -B_r @ Kb])
+    Z = zeros
+    Yx = blkdiag(cp.reshape(y_v, (1, 1), order="C"), Pb) if isinstance(Pb, cp.Expression) \
+        else blkdiag(np.atleast_2d(y_v), Pb)
+    r1 = [he(A_rr @ Pb + B_r @ Kb), N, B_r @ d.H, Ebr + Pb @ C.T @ D1, Pb @ C.T]
+    r2 = [N.T, -th1 * Yx, Z(n_x, n_fa), Z(n_x, n_br), Z(n_x, n_r)]
+    r3 = [(B_r @ d.H).T, Z(n_fa, n_x), -th2 * P3, Z(n_fa, n_br), Z(n_fa, n_r)]
+    r4 = [r1[3].T, Z(n_br, n_x), Z(n_br, n_fa), -eps41 * np.eye(n_br) + D1.T @ D1, Z(n_br, n_r)]
+    r5 = [r1[4].T, Z(n_r, n_x), Z(n_r, n_fa), Z(n_r, n_br), -np.eye(n_r) / (gamma + 1.0)]
+    return sym(bmat([r1, r2, r3, r4, r5]))
+
+
+def lmi2_reduced(d: Thm4Data, P2, Gb, P3, Pb, y_v, gamma, th1, th2, eps41, eps42):
+    """(32) with the e_x weight ``theta_1 Y_x``: ``theta_1 y_v`` on the speed coordinate, the
+    ``[w, Pa, wm]`` part by the Schur block ``-theta_1 Pb`` (Phi^2_33 of SPEC 5)."""
+    n_x, n_fs, n_fa = d.n_x, d.n_fs, d.n_fa
+    n_e, n_o, n_r = d.At.shape[0], d.Et.shape[1], len(R_IDX)
+    speed = np.zeros((n_e, n_e))
+    speed[0, 0] = 1.0
+    PX = P2 @ d.At - Gb @ d.Ct
+    top11 = (he(PX) + (1.0 + 1.0 / gamma) * d.Ghat.T @ d.Ghat + d.Ct.T @ d.Ct
+             + blkdiag(zeros(n_x + n_fs, n_x + n_fs), th2 * P3) + th1 * y_v * speed)
+    top12 = P2 @ d.Et - Gb @ d.Dt + d.Ghat.T @ d.D2eta + d.Ct.T @ d.Dt
+    sel = np.zeros((n_e, n_r))
+    sel[R_IDX, np.arange(n_r)] = 1.0
+    top13 = th1 * sel
+    r1 = [top11, top12, top13]
+    r2 = [top12.T, -_I_eps(d, eps41, eps42) + d.Dt.T @ d.Dt, zeros(n_o, n_r)]
+    r3 = [top13.T, zeros(n_r, n_o), -th1 * Pb]
+    return sym(bmat([r1, r2, r3]))
+
+
+def _solve_point(M: ScaledModel, data, rho, gamma, th1, th2, region_c: Region,
+                 region_o: Region, delta: float):
+    n_u, n_r = M.B.shape[1], len(R_IDX)
+    n_e = data[0].At.shape[0]
+    n_y = data[0].Ct.shape[0]
+    n_fa = M.H.shape[1]
+    Pb = cp.Variable((n_r, n_r), symmetric=True)
+    y_v = cp.Variable(nonneg=True)
+    P2 = cp.Variable((n_e, n_e), symmetric=True)
+    P3 = cp.Variable((n_fa, n_fa), symmetric=True)
+    eps41, eps42 = cp.Variable(nonneg=True), cp.Variable(nonneg=True)
+    Kb = [cp.Variable((n_u, n_r)) for _ in data]
+    Gb = [cp.Variable((n_e, n_y)) for _ in data]
+    cons = [Pb >> 1e-3 * np.eye(n_r), P2 >> 1e-3 * np.eye(n_e), P3 >> 1e-3 * np.eye(n_fa)]
+    V0, _ = fixed_subspace([d.At for d in data], data[0].Ct)
+    for d, K, G in zip(data, Kb, Gb):
+        L1 = lmi1_reduced(d, Pb, K, y_v, P3, gamma, th1, th2, eps41)
+        L2 = lmi2_reduced(d, P2, G, P3, Pb, y_v, gamma, th1, th2, eps41, eps42)
+        cons += [L1 << -delta * np.eye(L1.shape[0]), L2 << -delta * np.eye(L2.shape[0])]
+        A_rr, _, B_r, _ = reduced_blocks(d)
+        cons += dual_region(Pb, A_rr @ Pb + B_r @ K, region_c, delta)
+        cons += primal_region(P2, P2 @ d.At - G @ d.Ct, region_o, delta, V0)
+    problem = cp.Problem(cp.Minimize(eps41 + eps42), cons)
+    info = solve(problem, NAME, raise_on_fail=False, fallback=False)
+    if problem.status not in ("optimal", "optimal_inaccurate"):
+        return None, info
+    Pbv = np.asarray(Pb.value)
+    K_r = np.stack([np.asarray(K.value) @ np.linalg.inv(Pbv) for K in Kb])
+    K_s = np.concatenate([np.zeros((len(data), n_u, 1)), K_r], axis=2)
+    P2v = np.asarray(P2.value)
+    Gamma = np.stack([np.linalg.solve(P2v, G.value) for G in Gb])
+    solution = dict(Pb=Pbv, y_v=float(y_v.value), P2=P2v, P3=np.atleast_2d(P3.value), K_s=K_s,
+                    Gamma=Gamma, eps41=float(eps41.value), eps42=float(eps42.value))
+    return solution, info
+
+
+def theta1_reduced(d: Thm4Data, P1, K_r, y_v, P3, gamma, th1, th2, eps41):
+    """Unreduced Theta_1 (before congruence and Schur) for the speed-eliminated error."""
+    A_rr, A_rv, B_r, Ebr = reduced_blocks(d)
+    n_r, n_x, n_fa = len(R_IDX), d.n_x, d.n_fa
+    D1 = np.hstack([d.D1[:, :d.D1.shape[1] - n_x], zeros(n_r, n_r)])
+    Acl = A_rr + B_r @ K_r
+    N = np.hstack([A_rv, -B_r @ K_r])
+    Yx = blkdiag(np.atleast_2d(y_v), P1)
+    Z = zeros
+    n_br = Ebr.shape[1]
+    r1 = [P1 @ Acl + Acl.T @ P1 + (gamma + 1.0) * np.eye(n_r), P1 @ N, P1 @ B_r @ d.H,
+          P1 @ Ebr + D1]
+    r2 = [r1[1].T, -th1 * Yx, Z(n_x, n_fa), Z(n_x, n_br)]
+    r3 = [r1[2].T, Z(n_fa, n_x), -th2 * P3, Z(n_fa, n_br)]
+    r4 = [r1[3].T, Z(n_br, n_x), Z(n_br, n_fa), -eps41 * np.eye(n_br) + D1.T @ D1]
+    return np.block([r1, r2, r3, r4])
+
+
+def theta2_reduced(d: Thm4Data, P2, Gamma, P3, P1, y_v, gamma, th1, th2, eps41, eps42):
+    """Unreduced Theta_2 with ``Ybar = diag(theta_1 Y_x, O, theta_2 P3)``."""
+    n_fs = d.n_fs
+    X = d.At - Gamma @ d.Ct
+    Zm = d.Et - Gamma @ d.Dt
+    Y = blkdiag(th1 * blkdiag(np.atleast_2d(y_v), P1), zeros(n_fs, n_fs), th2 * P3)
+    t11 = P2 @ X + X.T @ P2 + (1.0 + 1.0 / gamma) * d.Ghat.T @ d.Ghat + d.Ct.T @ d.Ct + Y
+    t12 = P2 @ Zm + d.Ghat.T @ d.D2eta + d.Ct.T @ d.Dt
+    return np.block([[t11, t12], [t12.T, -_I_eps(d, eps41, eps42) + d.Dt.T @ d.Dt]])
+
+
+def certify_theorem4(M: ScaledModel, data, sol, gamma, th1, th2, region_c, region_o,
+                     margin: float = 1e-7):
+    """Independent check of Theta_1, Theta_2 and the vertex spectra; (margin, spectra, failures)."""
+    failures, worst, spectra = [], -np.inf, {"controller": [], "observer": []}
+    P1 = np.linalg.inv(sol["Pb"])
+    for name, P in (("P_d1", P1), ("P_d2", sol["P2"]), ("P_d3", sol["P3"])):
+        if np.min(np.linalg.eigvalsh((P + P.T) / 2)) <= 0:
+            failures.append(f"{name} is not positive definite")
+    if sol["y_v"] <= 0:
+        failures.append("y_v is not positive")
+    _, lambdas = fixed_subspace([d.At for d in data], data[0].Ct)
+    for q, d in enumerate(data):
+        K_r, G = sol["K_s"][q][:, 1:], sol["Gamma"][q]
+        t1 = theta1_reduced(d, P1, K_r, sol["y_v"], sol["P3"], gamma, th1, th2, sol["eps41"])
+        t2 = theta2_reduced(d, sol["P2"], G, sol["P3"], P1, sol["y_v"], gamma, th1, th2,
+                            sol["eps41"], sol["eps42"])
+        for block, T in (("Theta_1", t1), ("Theta_2", t2)):
+            top = float(np.max(np.linalg.eigvalsh((T + T.T) / 2)))
+            worst = max(worst, top)
+            if top > -margin:
+                failures.append(f"vertex {q}, {block}: largest eigenvalue {top:.3g} > -{margin:g}")
+        lam_c = np.linalg.eigvals(d.A + d.B @ sol["K_s"][q])
+        lam_o = np.linalg.eigvals(d.At - G @ d.Ct)
+        spectra["controller"].append(lam_c)
+        spectra["observer"].append(lam_o)
+        if np.any(lam_c.real >= 0) or np.any(lam_o.real >= 0):
+            failures.append(f"vertex {q}: closed-loop or observer matrix not Hurwitz")
+        A_rr, _, B_r, _ = reduced_blocks(d)
+        sub = np.linalg.eigvals(A_rr + B_r @ K_r)
+        if not in_region(sub, region_c, tol=1e-4) or not in_region(lam_o, region_o, lambdas[q],
+                                                                   tol=1e-4):
+            failures.append(f"vertex {q}: spectrum outside the pole region")
+    return -worst, spectra, failures
+
+
+def solve_theorem4(M: ScaledModel, rho: float = 1.0, grid: dict | None = None,
+                   region_c: Region | None = None, region_o: Region | None = None,
+                   delta: float = 1e-6) -> Theorem4Result:
+    """Grid search over (gamma, theta_1, theta_2); the certified point of least eps_4 wins.
+
+    Raises ``SynthesisError`` with the whole grid table when no point is certified.
+    """
+    from synthesis.design import observer_region
+
+    grid = DEFAULT_GRID if grid is None else grid
+    data = [thm4_data(M, q, rho, TRACKED) for q in range(M.n_rules)]
+    region_c = default_controller_region(M.A) if region_c is None else region_c
+    region_o = observer_region(M) if region_o is None else region_o
+    table, best = [], None
+    t0 = time.perf_counter()
+    for gamma, th1, th2 in itertools.product(grid["gamma"], grid["theta1"], grid["theta2"]):
+        start = time.perf_counter()
+        sol, info = _solve_point(M, data, rho, gamma, th1, th2, region_c, region_o, delta)
+        row = {"gamma": gamma, "theta1": th1, "theta2": th2, "status": info.status,
+               "solve_s": time.perf_counter() - start, "eps4": None, "certified": False}
+        if sol is not None:
+            row["eps4"] = sol["eps41"] + sol["eps42"]
+            margin, spectra, failures = certify_theorem4(M, data, sol, gamma, th1, th2,
+                                                         region_c, region_o)
+            row.update(certified=not failures, lmi_margin=margin, failures=failures[:3])
+            if not failures and (best is None or row["eps4"] < best[0]["eps4"]):
+                best = (row, sol, spectra)
+        table.append(row)
+    if best is None:
+        statuses = sorted({r["status"] for r in table})
+        raise SynthesisError(NAME, f"no grid point certified (solver statuses {statuses}); "
+                                   f"grid: {[(r['gamma'], r['theta1'], r['theta2'], r['status']) for r in table]}")
+    row, sol, spectra = best
+    W_s, V_s = sol["Gamma"][:, :M.S.shape[0]], sol["Gamma"][:, M.S.shape[0]:]
+    W, V = unscale_observer(M.scaling, W_s, V_s)
+    return Theorem4Result(unscale_controller(M.scaling, sol["K_s"]), W, V,
+                          {"gamma": row["gamma"], "theta1": row["theta1"],
+                           "theta2": row["theta2"], "eps41": sol["eps41"],
+                           "eps42": sol["eps42"]}, row["eps4"], row["lmi_margin"], table,
+                          spectra, time.perf_counter() - t0)
