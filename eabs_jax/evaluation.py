@@ -50,20 +50,33 @@ def residual_energy(scheme: str, fs_hat, fa_hat, e_y1, e_y2):
     return jnp.stack([jnp.sum(e_y1**2), jnp.sum(e_y2**2)])
 
 
-def window_update(state: WindowState, energy, k, dt, window, kind: str):
-    """Advance the window by one step (step index ``k``); returns (new state, J (2,))."""
+def window_update(state: WindowState, energy, k, dt, window, kind: str, active=None):
+    """Advance the window by one step (step index ``k``); returns (new state, J (2,)).
+
+    ``active`` (optional boolean): when False the state is returned unchanged (J is still
+    computed as if the step ran).  This equals ``where(active, new, old)`` on the whole state
+    but only touches the one ring-buffer slot that is written, instead of selecting over the
+    full ``(2, capacity)`` buffer every step.
+    """
     if kind == "exponential":
         running = state.running * jnp.exp(-dt / window) + energy * dt
-        return WindowState(state.buffer, running), jnp.sqrt(running)
+        kept = running if active is None else jnp.where(active, running, state.running)
+        return WindowState(state.buffer, kept), jnp.sqrt(running)
     capacity = state.buffer.shape[1]
     steps = window / dt
     n = jnp.floor(steps).astype(jnp.int32)
     frac = steps - n
     oldest = state.buffer[:, (k - n) % capacity]          # r^2 of step k - n (0 if unwritten)
     running = state.running + energy - oldest             # sum over steps k-n+1 .. k
-    buffer = state.buffer.at[:, k % capacity].set(energy)
+    slot = k % capacity
+    if active is None:
+        buffer = state.buffer.at[:, slot].set(energy)
+        kept = running
+    else:
+        buffer = state.buffer.at[:, slot].set(jnp.where(active, energy, state.buffer[:, slot]))
+        kept = jnp.where(active, running, state.running)
     integral = jnp.maximum(running + frac * oldest, 0.0) * dt
-    return WindowState(buffer, running), jnp.sqrt(integral)
+    return WindowState(buffer, kept), jnp.sqrt(integral)
 
 
 def window_capacity(window: float, dt: float) -> int:

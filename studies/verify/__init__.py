@@ -1,0 +1,1 @@
+"""``eabs verify``: requirements TOML, batch verdicts, falsification, counterexamples, report."""
