@@ -50,6 +50,12 @@ def residual_energy(scheme: str, fs_hat, fa_hat, e_y1, e_y2):
     return jnp.stack([jnp.sum(e_y1**2), jnp.sum(e_y2**2)])
 
 
+def safe_sqrt(value):
+    """``sqrt`` with a finite (zero) gradient at 0: J of an all-zero window is differentiable."""
+    positive = value > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, value, 1.0)), 0.0)
+
+
 def window_update(state: WindowState, energy, k, dt, window, kind: str, active=None):
     """Advance the window by one step (step index ``k``); returns (new state, J (2,)).
 
@@ -61,7 +67,7 @@ def window_update(state: WindowState, energy, k, dt, window, kind: str, active=N
     if kind == "exponential":
         running = state.running * jnp.exp(-dt / window) + energy * dt
         kept = running if active is None else jnp.where(active, running, state.running)
-        return WindowState(state.buffer, kept), jnp.sqrt(running)
+        return WindowState(state.buffer, kept), safe_sqrt(running)
     capacity = state.buffer.shape[1]
     steps = window / dt
     n = jnp.floor(steps).astype(jnp.int32)
@@ -76,7 +82,7 @@ def window_update(state: WindowState, energy, k, dt, window, kind: str, active=N
         buffer = state.buffer.at[:, slot].set(jnp.where(active, energy, state.buffer[:, slot]))
         kept = jnp.where(active, running, state.running)
     integral = jnp.maximum(running + frac * oldest, 0.0) * dt
-    return WindowState(buffer, kept), jnp.sqrt(integral)
+    return WindowState(buffer, kept), safe_sqrt(integral)
 
 
 def window_capacity(window: float, dt: float) -> int:

@@ -77,7 +77,7 @@ def test_halving_dt_changes_metrics_by_less_than_one_percent():
 
 
 def test_vmap_over_keys_matches_single_runs():
-    scenario = paper_scenarios(3.0)["fault_free"]
+    scenario = make_scenario()
     ev = default_evaluation()
     keys = jax.random.split(jax.random.PRNGKey(3), 3)
     run = lambda k: simulate_jit(PARAMS, gains(), scenario, k, ev, 1e-3, 1500, LoopConfig())
@@ -88,7 +88,7 @@ def test_vmap_over_keys_matches_single_runs():
 
 
 def test_gradient_through_the_loop_matches_finite_differences():
-    scenario = paper_scenarios(2.0)["fault_free"]
+    scenario = make_scenario()
     ev = default_evaluation(start=0.5)
     def loss(target):
         sc = scenario._replace(target=target, noise_scale=0.0, disturbance_scale=0.0)

@@ -17,6 +17,8 @@ class LoopConfig(NamedTuple):
 
     ``window_capacity`` is the ring-buffer length in steps (>= floor(t*/dt) + 2).
     ``record_every`` > 0 returns a trace every that many steps (0: metrics only).
+    ``checkpoint`` rematerialises the scan body in reverse mode (``jax.checkpoint``): less
+    memory for gradients through long horizons, at the price of recomputing each step.
     """
 
     factorization: str = "paper"
@@ -27,6 +29,7 @@ class LoopConfig(NamedTuple):
     window: str = "ring"
     window_capacity: int = 1002
     record_every: int = 0
+    checkpoint: bool = False
 
     def validated(self) -> "LoopConfig":
         check_factorization(self.factorization)

@@ -69,6 +69,8 @@ def simulate_jit(params: Params, gains: GainSet, scenario: Scenario, key, evalua
         out = signals if config.record_every > 0 else None
         return (new_state, acc), out
 
+    if config.checkpoint:
+        body = jax.checkpoint(body)
     init = (initial_loop_state(params, gains, model, config.window_capacity), accumulators_init())
     (final, acc), trace = jax.lax.scan(body, init, jnp.arange(n_steps))
     if trace is not None:
