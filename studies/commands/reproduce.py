@@ -112,7 +112,9 @@ def variants_markdown(variants: dict) -> str:
              "max slip | stop (m) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for variant, summary in variants.items():
         if "error" in summary:
-            lines.append(f"| {variant} | - | synthesis failed: {summary['error']} |" + " |" * 8)
+            reason = summary["error"]
+            reason = reason if len(reason) <= 200 else reason[:200] + " ... (full text in summary.json)"
+            lines.append(f"| {variant} | - | synthesis failed: {reason} |" + " |" * 8)
             continue
         for name, per_scheme in summary["scenarios"].items():
             for scheme, entry in per_scheme.items():
