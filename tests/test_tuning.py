@@ -27,7 +27,10 @@ def objective():
                           LossWeights(), SurrogateConfig(temperature=0.2, hazard_time=0.05))
 
 
-TP0 = TuneParams(jnp.log(jnp.array([1.0, 0.8])), jnp.log(jnp.asarray(0.25)))
+# t* off the dt grid: J is piecewise linear in t* with kinks at multiples of dt (the ring
+# buffer interpolates the oldest sample), so a central difference at a grid point averages the
+# one-sided slopes.
+TP0 = TuneParams(jnp.log(jnp.array([1.0, 0.8])), jnp.log(jnp.asarray(0.2505)))
 
 
 def _fd(f, tp, leaf, index, h):

@@ -114,9 +114,12 @@ def tune_evaluation(objective, tp0: TuneParams, steps: int = 20, learning_rate: 
                "exact": {k: float(v) for k, v in hard._asdict().items()}}
         history.append(row)
         if log:
-            log(f"iter {it:3d} loss {loss:.5f} th {row['thresholds']} t* {row['window']:.3f} "
-                f"FA {row['exact']['false_alarm']:.2f} ISO {row['exact']['isolation']:.2f} "
-                f"MD {row['exact']['missed']:.2f} delay {row['exact']['delay']:.3f}s")
+            su, ex = row["surrogate"], row["exact"]
+            log(f"iter {it:3d} loss {loss:.5f} th [{row['thresholds'][0]:.4g}, "
+                f"{row['thresholds'][1]:.4g}] t* {row['window']:.3f} | surrogate FA "
+                f"{su['false_alarm']:.3f} ISO {su['isolation']:.3f} MD {su['missed']:.3f} "
+                f"delay {su['delay']:.3f}s | exact FA {ex['false_alarm']:.3f} ISO "
+                f"{ex['isolation']:.3f} MD {ex['missed']:.3f} delay {ex['delay']:.3f}s")
         if loss < best[0]:
             best = (loss, tp)
         updates, state = opt.update(g, state, tp)

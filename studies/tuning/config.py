@@ -1,0 +1,155 @@
+"""The TOML definition of a tuning study (``eabs tune --config``); unknown keys are refused."""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from eabs_jax.tuning import LossWeights, SurrogateConfig
+
+OPTIMIZERS = ("adam",)
+
+
+@dataclass(frozen=True)
+class StudySection:
+    n_train: int = 16
+    n_test: int = 32
+    train_seed: int = 0
+    test_seed: int = 1
+    t_final: float = 4.0          # s
+    dt: float = 1e-3              # s
+    start: float = 0.5            # evaluation start (s)
+    window_max: float = 1.0       # s, upper bound of t* (ring-buffer capacity)
+    onset: tuple = (1.2, 1.8)     # fault onsets uniform in this interval (s)
+    fs_range: tuple = (3.0, 8.0)  # sensor-bias size (rad/s, random sign)
+    fa_range: tuple = (3.0, 8.0)  # actuator current deficit (A)
+    noise_scale: float = 1.0
+    checkpoint: bool = True       # jax.checkpoint the scan body (memory)
+
+
+@dataclass(frozen=True)
+class OptimizerSection:
+    name: str = "adam"
+    learning_rate: float = 0.05
+    iterations: int = 20
+
+
+@dataclass(frozen=True)
+class InitialSection:
+    margin: float = 1.5           # thresholds = sup(fault-free peaks) x margin
+    window: float = 0.5           # t* (s)
+    calibration_runs: int = 8     # fault-free runs (noise keys from the training seed)
+
+
+@dataclass(frozen=True)
+class TuneConfig:
+    study: StudySection = field(default_factory=StudySection)
+    loss: LossWeights = LossWeights()
+    surrogate: SurrogateConfig = SurrogateConfig()
+    optimizer: OptimizerSection = field(default_factory=OptimizerSection)
+    initial: InitialSection = field(default_factory=InitialSection)
+
+    def as_dict(self) -> dict:
+        from dataclasses import asdict
+        return {"study": asdict(self.study), "loss": self.loss._asdict(),
+                "surrogate": self.surrogate._asdict(), "optimizer": asdict(self.optimizer),
+                "initial": asdict(self.initial)}
+
+
+def _check_keys(table, known, where):
+    if not isinstance(table, dict):
+        raise ValueError(f"[{where}] must be a table")
+    unknown = sorted(set(table) - set(known))
+    if unknown:
+        raise ValueError(f"[{where}]: unknown key(s) {unknown}; known: {sorted(known)}")
+
+
+def _num(where, key, value, kind=float, low=None, high=None, open_low=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or (
+            kind is int and not isinstance(value, int)):
+        raise ValueError(f"[{where}] {key} must be {'an integer' if kind is int else 'a number'}"
+                         f", got {value!r}")
+    value = kind(value)
+    if not math.isfinite(value):
+        raise ValueError(f"[{where}] {key} must be finite, got {value}")
+    if low is not None and (value <= low if open_low else value < low):
+        raise ValueError(f"[{where}] {key} must be {'>' if open_low else '>='} {low}, got {value}")
+    if high is not None and value > high:
+        raise ValueError(f"[{where}] {key} must be <= {high}, got {value}")
+    return value
+
+
+def parse_config(raw: dict) -> TuneConfig:
+    """Validated :class:`TuneConfig` from a parsed TOML document (``ValueError`` naming the field)."""
+    sections = {"study": StudySection, "loss": LossWeights, "surrogate": SurrogateConfig,
+                "optimizer": OptimizerSection, "initial": InitialSection}
+    _check_keys(raw, sections, "top level")
+    for name, cls in sections.items():
+        known = cls._fields if hasattr(cls, "_fields") else cls.__dataclass_fields__
+        _check_keys(raw.get(name, {}), known, name)
+    s = dict(raw.get("study", {}))
+    for key in ("n_train", "n_test", "train_seed", "test_seed"):
+        if key in s:
+            s[key] = _num("study", key, s[key], int, 0 if "seed" in key else 1)
+    for key in ("t_final", "dt", "window_max", "noise_scale"):
+        if key in s:
+            s[key] = _num("study", key, s[key], float, 0.0, open_low=key != "noise_scale")
+    if "start" in s:
+        s["start"] = _num("study", "start", s["start"], float, 0.0)
+    for key in ("onset", "fs_range", "fa_range"):
+        if key in s:
+            o = s[key]
+            if not (isinstance(o, list) and len(o) == 2):
+                raise ValueError(f"[study] {key} must be [low, high], got {o!r}")
+            s[key] = tuple(_num("study", key, v, float, 0.0) for v in o)
+            if not s[key][0] <= s[key][1]:
+                raise ValueError(f"[study] {key} needs low <= high, got {o}")
+    if "checkpoint" in s and not isinstance(s["checkpoint"], bool):
+        raise ValueError(f"[study] checkpoint must be true/false, got {s['checkpoint']!r}")
+    study = StudySection(**s)
+    if study.train_seed == study.test_seed:
+        raise ValueError(f"[study] train_seed and test_seed must differ (both {study.train_seed})"
+                         ": the held-out evaluation would reuse the training scenarios")
+    if study.dt >= study.t_final:
+        raise ValueError(f"[study] dt {study.dt} must be below t_final {study.t_final}")
+    if not study.onset[1] < study.t_final:
+        raise ValueError(f"[study] onset {study.onset} must end before t_final {study.t_final}")
+    if not study.start < study.onset[0]:
+        raise ValueError(f"[study] start {study.start} must precede the earliest onset "
+                         f"{study.onset[0]} (no fault-free part to judge false alarms)")
+    loss = LossWeights(**{k: _num("loss", k, v, float, 0.0)
+                          for k, v in raw.get("loss", {}).items()})
+    surrogate = SurrogateConfig(**{k: _num("surrogate", k, v, float, 0.0, open_low=True)
+                                   for k, v in raw.get("surrogate", {}).items()})
+    o = dict(raw.get("optimizer", {}))
+    if o.get("name", "adam") not in OPTIMIZERS:
+        raise ValueError(f"[optimizer] name {o['name']!r}: choose one of {OPTIMIZERS}")
+    if "learning_rate" in o:
+        o["learning_rate"] = _num("optimizer", "learning_rate", o["learning_rate"], float, 0.0,
+                                  open_low=True)
+    if "iterations" in o:
+        o["iterations"] = _num("optimizer", "iterations", o["iterations"], int, 1)
+    i = dict(raw.get("initial", {}))
+    if "margin" in i:
+        i["margin"] = _num("initial", "margin", i["margin"], float, 1.0)
+    if "window" in i:
+        i["window"] = _num("initial", "window", i["window"], float, 0.0, open_low=True)
+    if "calibration_runs" in i:
+        i["calibration_runs"] = _num("initial", "calibration_runs", i["calibration_runs"], int, 1)
+    initial = InitialSection(**i)
+    if not 2 * study.dt <= initial.window <= study.window_max:
+        raise ValueError(f"[initial] window {initial.window} must lie in [2 dt, window_max = "
+                         f"{study.window_max}]")
+    return TuneConfig(study, loss, surrogate, OptimizerSection(**o), initial)
+
+
+def load_config(path) -> TuneConfig:
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"config {path} does not exist")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"config {path}: {err}") from None
+    return parse_config(raw)

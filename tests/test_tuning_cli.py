@@ -1,0 +1,65 @@
+"""Issue 6: ``eabs tune`` on a tiny study writes its files; bad configs are refused early."""
+import json
+
+import numpy as np
+import pytest
+
+from studies.cli import main
+
+TINY = """
+[study]
+n_train = 4
+n_test = 4
+train_seed = 0
+test_seed = 1
+t_final = 2.5
+dt = 1e-3
+onset = [1.0, 1.4]
+window_max = 0.6
+[loss]
+delay = 1.0
+[surrogate]
+temperature = 0.05
+hazard_time = 0.01
+[optimizer]
+iterations = 2
+learning_rate = 0.05
+[initial]
+margin = 1.5
+window = 0.5
+calibration_runs = 2
+"""
+
+
+def _run(tmp_path, text):
+    cfg = tmp_path / "tune.toml"
+    cfg.write_text(text)
+    return main(["tune", "--config", str(cfg), "--out", str(tmp_path / "out")])
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("test_seed = 1", "test_seed = 0"), "must differ"),
+    (("[loss]", "[loss]\nfalse_alarms = 1.0"), "unknown key"),
+    (("[initial]", "[initial]\nwindow_size = 0.3"), "unknown key"),
+    (("iterations = 2", "iterations = 0"), "iterations"),
+])
+def test_bad_config_is_refused_before_any_work(tmp_path, capsys, edit, message):
+    assert _run(tmp_path, TINY.replace(*edit)) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_tiny_tune_writes_its_files(tmp_path, capsys):
+    assert _run(tmp_path, TINY) == 0
+    out = tmp_path / "out"
+    for name in ("tuned.json", "heldout.json", "loss_history.png", "gains.npz"):
+        assert (out / name).is_file(), name
+    tuned = json.loads((out / "tuned.json").read_text())
+    assert len(tuned["history"]) == 2 and len(tuned["thresholds"]) == 2
+    assert tuned["certificate"]["passed"]
+    held = json.loads((out / "heldout.json").read_text())
+    for name in ("initial", "tuned"):
+        for key in ("false_alarm", "missed", "delay", "isolation"):
+            assert np.isfinite(held[name]["exact"][key])
+    text = capsys.readouterr().out
+    assert "false-alarm rate" in text and "iter   1" in text and "surrogate FA" in text
