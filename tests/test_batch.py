@@ -32,7 +32,8 @@ SCRIPT = textwrap.dedent("""
                                      fixed(1.0), fixed(0.0)),
                         ChannelSpace(kinds, uniform(0.6, 0.8), fixed(0.5), (uniform(-8, -4),) * 7,
                                      fixed(1.0), fixed(0.0)))
-    gains = stack_gains([design_gains(make_params(p), "paper").gains for p in PRESET_NAMES])
+    gains = stack_gains([design_gains(make_params(p), "paper", design="theorem2").gains
+                         for p in PRESET_NAMES])
     evaluation = default_evaluation(0.2, (1.0, 0.05), 0.4)
     config = LoopConfig(window_capacity=202)
     out = {}

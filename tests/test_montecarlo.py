@@ -80,8 +80,8 @@ def setup(tmp_path_factory):
     study = parse_study(tomllib.loads(_toml(gains_dir)))
     for preset in PRESET_NAMES:
         params = study.base_params(preset)
-        result = design_gains(params, "paper", design="theorem3", fa_update="paper")
-        save_gains(gains_dir / f"{preset}.npz", result, params=params, factorization="paper")
+        result = design_gains(params, "paper", design="theorem2", fa_update="paper")
+        save_gains(gains_dir / f"{preset}.npz", result, params)
     (root / "study.toml").write_text(_toml(gains_dir))
     cache = root / "jax_cache"
     jax.config.update("jax_compilation_cache_dir", str(cache))
