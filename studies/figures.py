@@ -38,14 +38,11 @@ def membership_figure(trace, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def evaluation_figure(traces: dict, channel: int, threshold: float, path: Path, title: str) -> None:
-    """Fig. 5 (J1, channel 0) / Fig. 6 (J2, channel 1) for the three scenarios."""
+def _scenario_panels(traces: dict, path: Path, title: str, draw) -> None:
+    """Three stacked panels, one per fault scenario; ``draw(ax, trace)`` fills each."""
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     for ax, (name, label) in zip(axes, SCENARIO_TITLES.items()):
-        trace = traces[name]
-        ax.plot(trace.t, trace.J[:, channel], label=f"J{channel + 1}")
-        ax.axhline(threshold, color="r", ls="--", label="threshold")
-        ax.set_ylabel(f"J{channel + 1}")
+        draw(ax, traces[name])
         ax.set_title(label, fontsize=9)
         ax.legend(fontsize=8)
     axes[-1].set_xlabel("t (s)")
@@ -55,23 +52,26 @@ def evaluation_figure(traces: dict, channel: int, threshold: float, path: Path, 
     plt.close(fig)
 
 
+def evaluation_figure(traces: dict, channel: int, threshold: float, path: Path, title: str) -> None:
+    """Fig. 5 (J1, channel 0) / Fig. 6 (J2, channel 1) for the three scenarios."""
+    def draw(ax, trace):
+        ax.plot(trace.t, trace.J[:, channel], label=f"J{channel + 1}")
+        ax.axhline(threshold, color="r", ls="--", label="threshold")
+        ax.set_ylabel(f"J{channel + 1}")
+
+    _scenario_panels(traces, path, title, draw)
+
+
 def estimate_figure(traces: dict, which: str, path: Path, title: str) -> None:
     """Fig. 7 (f_s) / Fig. 8 (f_a): actual vs estimated fault, three scenarios."""
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    for ax, (name, label) in zip(axes, SCENARIO_TITLES.items()):
-        trace = traces[name]
+    def draw(ax, trace):
         actual = trace.fs if which == "fs" else trace.fa
         estimate = trace.xcheck2[:, 4] if which == "fs" else trace.fa_hat[:, 0]
         ax.plot(trace.t, actual, "k", lw=1.5, label="actual")
         ax.plot(trace.t, estimate, "C1--", lw=1, label="estimated")
         ax.set_ylabel("f_s (rad/s)" if which == "fs" else "f_a (A)")
-        ax.set_title(label, fontsize=9)
-        ax.legend(fontsize=8)
-    axes[-1].set_xlabel("t (s)")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+
+    _scenario_panels(traces, path, title, draw)
 
 
 def speed_figure(trace_ftc, trace_raw, R: float, path: Path, title: str) -> None:

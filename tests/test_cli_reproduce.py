@@ -1,0 +1,27 @@
+"""`eabs reproduce` end to end on a shortened horizon: figures and summary.json are written."""
+import json
+
+from studies.cli import main
+
+
+def test_reproduce_writes_figures_and_summary(tmp_path):
+    out = tmp_path / "repro"
+    assert main(["reproduce", "--out", str(out), "--t-final", "6.5", "--calibration-runs", "2"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    for name in ("fault_free", "a_actuator", "b_sensor", "c_both"):
+        for scheme in ("estimate", "paper"):
+            entry = summary["scenarios"][name][scheme]
+            for key in ("sensor_alarm", "actuator_alarm", "sensor_detect_time",
+                        "actuator_detect_time", "fs_rms_error", "fa_rms_error",
+                        "max_slip_after_1s", "stopping_distance", "stopping_time"):
+                assert key in entry["ftc"] and key in entry["no_ftc"]
+    assert summary["scenarios"]["a_actuator"]["estimate"]["ftc"]["actuator_alarm"]
+    assert not summary["scenarios"]["a_actuator"]["estimate"]["ftc"]["sensor_alarm"]
+    for png in summary["figures"]:
+        assert (out / png).stat().st_size > 10_000
+    assert {"fig4_memberships.png", "fig9_speeds.png", "fig7_fs_ftc.png"} <= set(summary["figures"])
+
+
+def test_reproduce_refuses_a_horizon_before_the_faults(tmp_path, capsys):
+    assert main(["reproduce", "--out", str(tmp_path), "--t-final", "5"]) == 2
+    assert "4-6 s" in capsys.readouterr().err
