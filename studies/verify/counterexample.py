@@ -124,8 +124,11 @@ def replay(path, rtol: float = 1e-6) -> Replay:
     margins = np.asarray(m.margin)
     r = NAMES.index(ce["requirement"])
     stored = float(ce["margin"])
-    agrees = bool(np.sign(margins[r]) == np.sign(stored) and
-                  abs(margins[r] - stored) <= rtol * max(1.0, abs(stored)))
+    if np.isnan(stored) or np.isnan(margins[r]):   # a NaN margin (run never stopped) replays as NaN
+        agrees = bool(np.isnan(stored) and np.isnan(margins[r]))
+    else:
+        agrees = bool(np.sign(margins[r]) == np.sign(stored) and
+                      abs(margins[r] - stored) <= rtol * max(1.0, abs(stored)))
     return Replay(ce["requirement"], stored, float(margins[r]), margins,
                   jax.tree_util.tree_map(np.asarray, main.trace), thresholds, agrees)
 
