@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from eabs_jax.closed_loop.config import LoopConfig, Scenario
-from eabs_jax.closed_loop.metrics import Accumulators, RunMetrics, accumulate, accumulators_init, finalize
+from eabs_jax.closed_loop.metrics import RunMetrics, accumulate, accumulators_init, finalize
 from eabs_jax.closed_loop.step import Loop, LoopState, StepSignals, loop_step, measure
 from eabs_jax.control import reference_filter_init
 from eabs_jax.evaluation import Evaluation, alarms, window_capacity, window_init
@@ -51,24 +51,39 @@ def initial_loop_state(p: Params, gains: GainSet, model, capacity: int) -> LoopS
                      window_init(capacity))
 
 
+def make_loop(params: Params, gains: GainSet, scenario: Scenario, evaluation: Evaluation, dt,
+              config: LoopConfig) -> Loop:
+    """Everything a run holds fixed (the T-S model, the nominal peak slip, ...)."""
+    model = ts_model(params, config.factorization)
+    return Loop(params, gains, model, scenario, evaluation, config, jnp.asarray(dt, float),
+                nominal_peak_slip(params))
+
+
+def fault_spans(scenario: Scenario, horizon):
+    """(start, end) of the sensor and the actuator fault, clipped to the horizon."""
+    return fault_span(scenario.sensor, horizon), fault_span(scenario.actuator, horizon)
+
+
+def make_body(loop: Loop, key, spans, step=loop_step, record: bool = False):
+    """The scan body: one closed-loop step, the alarms and the metric accumulators."""
+    def body(carry, k):
+        state, acc = carry
+        new_state, signals = step(state, k, key, loop)
+        fired = alarms(signals.J, loop.evaluation, signals.t)
+        acc = accumulate(acc, signals, fired, spans, loop.evaluation, loop.dt, loop.params.R)
+        return (new_state, acc), (signals if record else None)
+
+    return body
+
+
 @partial(jax.jit, static_argnames=("n_steps", "config"))
 def simulate_jit(params: Params, gains: GainSet, scenario: Scenario, key, evaluation: Evaluation,
                  dt, n_steps: int, config: LoopConfig) -> SimResult:
     """Jitted closed loop; no input checks (use :func:`simulate`)."""
-    model = ts_model(params, config.factorization)
-    loop = Loop(params, gains, model, scenario, evaluation, config, jnp.asarray(dt, float),
-                nominal_peak_slip(params))
-    horizon = n_steps * loop.dt
-    spans = (fault_span(scenario.sensor, horizon), fault_span(scenario.actuator, horizon))
-
-    def body(carry, k):
-        state, acc = carry
-        new_state, signals = loop_step(state, k, key, loop)
-        fired = alarms(signals.J, evaluation, signals.t)
-        acc = accumulate(acc, signals, fired, spans, evaluation, loop.dt, params.R)
-        out = signals if config.record_every > 0 else None
-        return (new_state, acc), out
-
+    loop = make_loop(params, gains, scenario, evaluation, dt, config)
+    model = loop.model
+    spans = fault_spans(scenario, n_steps * loop.dt)
+    body = make_body(loop, key, spans, record=config.record_every > 0)
     if config.checkpoint:
         body = jax.checkpoint(body)
     init = (initial_loop_state(params, gains, model, config.window_capacity), accumulators_init())

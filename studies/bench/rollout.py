@@ -9,20 +9,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from eabs_jax.closed_loop.metrics import accumulate, accumulators_init, finalize
-from eabs_jax.closed_loop.simulate import initial_loop_state, nominal_peak_slip
-from eabs_jax.closed_loop.step import Loop, loop_step
-from eabs_jax.evaluation import alarms
-from eabs_jax.faults import fault_span
-from eabs_jax.ts import ts_model
+from eabs_jax.closed_loop.metrics import accumulators_init, finalize
+from eabs_jax.closed_loop.simulate import fault_spans, initial_loop_state, make_body, make_loop
+from eabs_jax.closed_loop.step import loop_step
 
 CHECKPOINTS = ("none", "step", "segment")
-
-
-def make_loop(params, gains, scenario, evaluation, dt, config):
-    model = ts_model(params, config.factorization)
-    return Loop(params, gains, model, scenario, evaluation, config, jnp.asarray(dt, float),
-                nominal_peak_slip(params))
 
 
 def rollout(params, gains, scenario, key, evaluation, dt, n_steps: int, config, step=loop_step,
@@ -34,16 +25,8 @@ def rollout(params, gains, scenario, key, evaluation, dt, n_steps: int, config, 
     (scan of ``n_steps/segment`` checkpointed segments: the carry is stored per segment).
     """
     loop = make_loop(params, gains, scenario, evaluation, dt, config)
-    horizon = n_steps * loop.dt
-    spans = (fault_span(scenario.sensor, horizon), fault_span(scenario.actuator, horizon))
-
-    def body(carry, k):
-        state, acc = carry
-        new_state, signals = step(state, k, key, loop)
-        fired = alarms(signals.J, evaluation, signals.t)
-        acc = accumulate(acc, signals, fired, spans, evaluation, loop.dt, params.R)
-        return (new_state, acc), None
-
+    spans = fault_spans(scenario, n_steps * loop.dt)
+    body = make_body(loop, key, spans, step)
     init = (initial_loop_state(params, gains, loop.model, config.window_capacity),
             accumulators_init())
     ks = jnp.arange(n_steps)
