@@ -9,7 +9,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import tomllib
 from pathlib import Path
 
 from eabs_jax.batch import (FAULT_NAMES, PRESET_NAMES, REPORTED_TRUE, RUNWAY_NAMES,
@@ -21,6 +20,7 @@ from eabs_jax.evaluation import window_capacity
 from eabs_jax.faults import ACTUATOR_ONLY, SENSOR_ONLY
 from eabs_jax.params import PARAMETER_TABLE, Params, make_params
 from studies.montecarlo.dists import check_keys, dist_to_json, parse_dist, require_within
+from studies.toml_files import read_toml
 
 SECTIONS = ("study", "loop", "gains", "params", "sample", "runway", "faults", "thresholds")
 STUDY_KEYS = ("name", "seed", "n", "t_final", "dt", "window", "eval_start", "memory_mb",
@@ -107,13 +107,7 @@ class Study:
 def load_study(path, n: int | None = None) -> Study:
     """Read and validate a study TOML file (``n`` overrides ``[study] n``)."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"study file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ValueError(f"{path}: not valid TOML: {err}") from None
-    return parse_study(raw, base_dir=path.parent, n=n)
+    return parse_study(read_toml(path, "study"), base_dir=path.parent, n=n)
 
 
 def parse_study(raw: dict, base_dir=Path("."), n: int | None = None) -> Study:

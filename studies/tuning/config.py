@@ -2,11 +2,10 @@
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from eabs_jax.tuning import LossWeights, SurrogateConfig
+from studies.toml_files import read_toml
 
 OPTIMIZERS = ("adam",)
 
@@ -145,11 +144,4 @@ def parse_config(raw: dict) -> TuneConfig:
 
 
 def load_config(path) -> TuneConfig:
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"config {path} does not exist")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as err:
-        raise ValueError(f"config {path}: {err}") from None
-    return parse_config(raw)
+    return parse_config(read_toml(path, "tuning config"))

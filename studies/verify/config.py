@@ -2,10 +2,9 @@
 from __future__ import annotations
 
 import dataclasses
-import tomllib
-from pathlib import Path
 
 from eabs_jax.verify.requirements import DETECTION_MODES, NAMES, Bounds
+from studies.toml_files import read_toml
 
 BOUND_KEYS = {"R1": (), "R2": ("t_det",), "R3": (), "R4": ("fs_error", "fa_error"),
               "R5": ("lambda_lock",), "R6": ("stop_factor",),
@@ -30,14 +29,7 @@ class RequirementsConfig:
 
 
 def load_requirements(path) -> RequirementsConfig:
-    path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"requirements file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ValueError(f"{path}: not valid TOML: {err}") from None
-    return parse_requirements(raw)
+    return parse_requirements(read_toml(path, "requirements"))
 
 
 def parse_requirements(raw: dict) -> RequirementsConfig:
