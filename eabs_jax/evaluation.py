@@ -8,11 +8,18 @@ I / t*``, memory O(1), but it weighs the past by ``exp(-age / t*)`` instead of c
 
 The ring-buffer window is exact for ``t*`` a multiple of ``dt`` and interpolates linearly in
 the oldest sample otherwise, which makes J differentiable in ``t*``.
+
+Inside a loop the ring buffer is advanced in blocks (:class:`BlockWindow`): XLA copies a
+loop-carried buffer that is read and updated in place in the same iteration (twice per step,
+the whole ``(2, capacity)`` buffer), so the closed loop reads the samples a block of steps
+needs once, keeps the block's own samples in a small buffer and writes them back once
+(:func:`eabs_jax.closed_loop.simulate.scan_steps`).  Same arithmetic, same J bit for bit.
 """
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 SCHEMES = ("estimate", "paper")
@@ -26,6 +33,17 @@ class Evaluation(NamedTuple):
     window: float            # t* (s)
     thresholds: jnp.ndarray  # (2,) [J1_th, J2_th]
     start: float             # evaluation starts here (s): the brake-application transient is skipped
+
+
+class BlockWindow(NamedTuple):
+    """The ring window inside a block of ``L`` steps (the big buffer is read before the block
+    and written after it, see :func:`eabs_jax.closed_loop.simulate.scan_steps`)."""
+
+    block: jnp.ndarray     # (2, L) this block's slots (i = step k0 + i), old samples until written
+    running: jnp.ndarray   # (2,) running sum, as in WindowState
+    oldest: jnp.ndarray    # (2,) ring-buffer sample at step k - n, read before the block
+    previous: jnp.ndarray  # (2,) ring-buffer sample in this step's slot, read before the block
+    index: jnp.ndarray     # () position i of this step in the block
 
 
 class WindowState(NamedTuple):
@@ -68,10 +86,10 @@ def window_update(state: WindowState, energy, k, dt, window, kind: str, active=N
         running = state.running * jnp.exp(-dt / window) + energy * dt
         kept = running if active is None else jnp.where(active, running, state.running)
         return WindowState(state.buffer, kept), safe_sqrt(running)
+    n, frac = window_lag(window, dt)
+    if isinstance(state, BlockWindow):
+        return _block_window_update(state, energy, n, frac, dt, active)
     capacity = state.buffer.shape[1]
-    steps = window / dt
-    n = jnp.floor(steps).astype(jnp.int32)
-    frac = steps - n
     oldest = state.buffer[:, (k - n) % capacity]          # r^2 of step k - n (0 if unwritten)
     running = state.running + energy - oldest             # sum over steps k-n+1 .. k
     slot = k % capacity
@@ -83,6 +101,29 @@ def window_update(state: WindowState, energy, k, dt, window, kind: str, active=N
         kept = jnp.where(active, running, state.running)
     integral = jnp.maximum(running + frac * oldest, 0.0) * dt
     return WindowState(buffer, kept), safe_sqrt(integral)
+
+
+def window_lag(window, dt):
+    """``n = floor(t*/dt)`` samples in the window and the fraction ``t*/dt - n`` of the oldest."""
+    steps = window / dt
+    n = jnp.floor(steps).astype(jnp.int32)
+    return n, steps - n
+
+
+def _block_window_update(state: BlockWindow, energy, n, frac, dt, active):
+    """:func:`window_update` of the ring window inside a block: the sample of step ``k - n``
+    comes from this block's own buffer when it was written in the block, else from the value
+    read before the block.  The operations on ``running`` are those of the ring path."""
+    back = state.index - n
+    L = state.block.shape[1]
+    in_block = jax.lax.dynamic_index_in_dim(state.block, jnp.clip(back, 0, L - 1), 1, False)
+    oldest = jnp.where((back >= 0) & (n > 0), in_block, state.oldest)  # n = 0: own slot
+    running = state.running + energy - oldest
+    written = energy if active is None else jnp.where(active, energy, state.previous)
+    block = jax.lax.dynamic_update_index_in_dim(state.block, written, state.index, 1)
+    kept = running if active is None else jnp.where(active, running, state.running)
+    integral = jnp.maximum(running + frac * oldest, 0.0) * dt
+    return state._replace(block=block, running=kept), safe_sqrt(integral)
 
 
 def window_capacity(window: float, dt: float) -> int:

@@ -25,8 +25,10 @@
 #   on `[w, Pa, wm]`, the speed is not reachable), then Observer 2 designed together with the
 #   tracking error for that `K`;
 # * **Theorem 4**, LMIs (31)-(32), one-step: `K_q, W_q, V_q` together for given scalars
-#   `(gamma, theta_1, theta_2)` searched on a grid. It does **not** certify in this release,
-#   in either factorisation; the failure is shown below as a measured limit.
+#   `(gamma, theta_1, theta_2)` searched on a grid. It is solved in one step and certified in
+#   the slip factorisation; in the paper factorisation the one-step solve fails numerically
+#   (a measured limit, shown below) and `design_gains` certifies (31)-(32) at the Theorem 3
+#   gains instead.
 #
 # `design_gains(params, factorization, design)` runs the Remark 6 workflow and returns a
 # `DesignResult` whose `parts[name]` holds each theorem's result and certificate.
@@ -56,7 +58,7 @@ SMALL = os.environ.get("EABS_NB_SMALL", "") not in ("", "0")
 OUT = Path(os.environ.get("EABS_NB_OUT") or tempfile.mkdtemp(prefix="eabs_nb02_"))
 OUT.mkdir(parents=True, exist_ok=True)
 #: Theorem 4 scalar grid: one point when small, the default 2 x 3 x 2 grid otherwise.
-T4_GRID = {"gamma": (10.0,), "theta1": (0.1,), "theta2": (1.0,)} if SMALL else DEFAULT_GRID
+T4_GRID = {"gamma": (1.0,), "theta1": (1e3,), "theta2": (1.0,)} if SMALL else DEFAULT_GRID
 
 
 def save(fig, name):
@@ -199,15 +201,16 @@ for label, kwargs in (("eps_1 = 1e-3", {"eps": 1e-3}),
         print(f"{label}: {err.theorem}: {err.reason}\n")
 
 # %% [markdown]
-# ## Theorem 4 (one step): a measured limit
+# ## Theorem 4 (one step)
 #
 # Theorem 4 (SPEC 5, with the paper's typos fixed: the duplicated `Phi^1_12`/`Phi^1_14`,
 # `Phi^2_33 = -theta_1 Pbar_d1`, the Schur form of `Phi^1_55`) is posed on the
 # speed-eliminated tracking error with a block-diagonal controller Lyapunov matrix and the
 # scalars `(gamma, theta_1, theta_2)` on a grid; every grid point reports its solver status,
-# and the certificate re-checks the unreduced `Theta_1, Theta_2` of (40)-(41). In this
-# release no grid point certifies in either factorisation (Clarabel fails), so the working
-# designs are Theorems 2 and 3 above.
+# and the certificate re-checks the unreduced `Theta_1, Theta_2` of (40)-(41). The Schur
+# complement of (31) needs `theta_1 ~ |B K|^2 / decay ~ 1e3`. The slip factorisation solves
+# in one step; the paper factorisation's one-step solve fails numerically at every grid point
+# (`design_gains(..., design="theorem4")` then certifies (31)-(32) at the Theorem 3 gains).
 
 # %%
 t4 = {}

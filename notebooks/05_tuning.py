@@ -21,12 +21,15 @@
 # sample, which makes J differentiable in `t*`).
 #
 # Alarms (`J >= J_th`) are step functions, so the study loss uses a smooth surrogate
-# (`eabs_jax.tuning.losses`): an alarm is a point process with hazard
-# `h(t) = sigmoid((J - J_th)/(T J_th)) / tau_h`, and with survival `S = exp(-int h dt)` over a
-# region the false-alarm probability is `1 - S` on the fault-free part, the isolation error
-# `1 - S` while only the *other* fault is present, the missed detection `S` at the end of the
-# own fault, and the delay `int S dt`. As `T, tau_h -> 0` these tend to the exact indicators,
-# which are reported beside the surrogate at every iteration.
+# (`eabs_jax.tuning.losses`): with `z = (J - J_th)/J_th` and a soft running maximum
+# `M(t) = tau log sum_{s <= t} exp(z(s)/tau)` over a region, "the region has alarmed by t" is
+# `sigmoid(M(t)/T)`. The false-alarm probability is its end value on the fault-free part, the
+# isolation error its end value while only the *other* fault is present, the missed detection
+# `1 -` its end value over the own fault, and the delay the time integral of `1 - sigmoid(M/T)`
+# there. Each term depends on the peak of J only (a survival model `1 - exp(-int h dt)` adds up
+# small per-step probabilities over thousands of steps and saturates), and tends to the exact
+# indicator as `T, tau -> 0`; the exact terms are reported beside it at every iteration, and
+# the tuner returns the iterate with the lowest exact objective on the training batch.
 #
 # With `EABS_NB_SMALL=1`: 4 runs of 1.8 s and 4 Adam steps; otherwise 16 runs of 3 s and
 # 25 steps.
@@ -88,11 +91,12 @@ pd.DataFrame({"sensor kind": np.asarray(scenarios.sensor.kind),
 # positive). Weights: false alarms, isolation errors and missed detections count 1 each, the
 # delay 1 per second. The start point: thresholds of 1.0 and 0.8 and a 0.25 s window. With a
 # temperature of 0.2 the surrogate already penalises J coming within ~20 % of a threshold, so
-# its false-alarm and isolation terms are positive where the exact ones are still 0.
+# its false-alarm and isolation terms are positive where the exact ones are still 0; the
+# temperature is annealed geometrically to 0.05 over the iterations.
 
 # %%
 weights = LossWeights()
-surrogate = SurrogateConfig(temperature=0.2, hazard_time=0.05)
+surrogate = SurrogateConfig(temperature=0.2, max_temperature=0.02, temperature_final=0.05)
 objective = make_objective(p, gains, scenarios, keys, DT, N_STEPS, config, START, WINDOW_MAX,
                            weights, surrogate)
 tp0 = TuneParams(jnp.log(jnp.array([1.0, 0.8])), jnp.log(jnp.asarray(0.25)))
@@ -119,11 +123,13 @@ print(f"d loss / d log J2_th = {float(g.log_thresholds[1]):.6g}, "
 # %% [markdown]
 # ## Adam on the thresholds and the window
 #
-# `tune_evaluation` runs `optax.adam` on `tp` and keeps the best iterate; every row of the
-# history has the surrogate and the exact terms.
+# `tune_evaluation` runs `optax.adam` on `tp` and returns the iterate with the lowest exact
+# objective on this (training) batch; every row of the history has the surrogate and the exact
+# terms.
 
 # %%
-best, history = tune_evaluation(objective, tp0, steps=STEPS, learning_rate=0.1, log=print)
+result = tune_evaluation(objective, tp0, steps=STEPS, learning_rate=0.1, log=print)
+best, history = result.params, result.history
 
 # %%
 hist = pd.DataFrame([{"iter": r["iter"], "loss": r["loss"], "J1_th": r["thresholds"][0],
@@ -155,16 +161,30 @@ else:
     plt.show()
 
 # %%
-start, final = history[0], min(history, key=lambda r: r["loss"])
+start, final = history[0], history[result.selected]
 print(f"start: thresholds {np.round(start['thresholds'], 4)}, t* {start['window']:.3f} s, "
       f"loss {start['loss']:.4f}")
-print(f"best:  thresholds {np.round(np.exp(np.asarray(best.log_thresholds)), 4)}, "
-      f"t* {float(np.exp(best.log_window)):.3f} s, loss {final['loss']:.4f}")
+print(f"selected (iteration {result.selected}, lowest exact objective): thresholds "
+      f"{np.round(np.exp(np.asarray(best.log_thresholds)), 4)}, "
+      f"t* {float(np.exp(best.log_window)):.3f} s, loss {final['loss']:.4f}, exact "
+      f"{final['exact_loss']:.4f} (start {start['exact_loss']:.4f})")
 pd.DataFrame({"start (surrogate)": start["surrogate"], "start (exact)": start["exact"],
-              "best (surrogate)": final["surrogate"], "best (exact)": final["exact"]})
+              "selected (surrogate)": final["surrogate"], "selected (exact)": final["exact"]})
 
 # %% [markdown]
 # The exact terms are what a Monte-Carlo study (notebook 4) would measure; the surrogate is
 # only the means of getting a gradient. On a batch this small the exact rates move in steps of
 # 1/N: tune on a large batch and check the tuned thresholds on a *fresh* study (new seed)
 # before trusting them, since thresholds tuned on one batch are fitted to its noise.
+
+# %% [markdown]
+# ## Guarding the false-alarm rate
+#
+# A weight on false alarms trades them against misses, and a small training batch does not see
+# the tail of the fault-free peaks: thresholds tuned down to catch small faults then alarm on a
+# fresh seed (`studies/tuning/RESULTS.md`, Run C). `eabs tune` therefore takes the false-alarm
+# rate as a constraint: with `[guard] fa_guard = 1.05`, a fault-free calibration set of its own
+# seed (`runs`, forward only) gives per-channel floors `max(peak) x fa_guard` at the current
+# t*, and `tune_evaluation(..., floors=floors)` projects every iterate onto `J_th >= floor`
+# (`project_thresholds`, in log space) after each Adam step, recomputing the floor whenever t*
+# moves (Run E).

@@ -49,8 +49,8 @@ from IPython.display import Image, display
 
 from eabs_jax import make_params
 from eabs_jax.verify import DESCRIPTIONS, NAMES, UNITS, Bounds
-from eabs_jax.verify.certificate import (batch_certificate, boundary_1d, lmi_data_from_observer,
-                                         scaling_of)
+from eabs_jax.verify.certificate import (batch_certificate, boundary_1d, observer_lmi,
+                                         scaling_of, theta_of_model)
 from studies.montecarlo.study import load_study
 from studies.verify.config import parse_requirements
 from studies.verify.counterexample import replay
@@ -68,9 +68,11 @@ SMALL = os.environ.get("EABS_NB_SMALL", "") not in ("", "0")
 OUT = Path(os.environ.get("EABS_NB_OUT") or tempfile.mkdtemp(prefix="eabs_nb06_"))
 OUT.mkdir(parents=True, exist_ok=True)
 N_RUNS, STARTS, STEPS, N_CERT = (8, 1, 2, 2000) if SMALL else (32, 2, 4, 100_000)
-#: The JAX certificate checkers (last section) intermittently block forever on the CPU backend
-#: of jax 0.10 (seen in 4 of 7 tries on a 2-core machine, in `boundary_1d` and in
-#: `batch_certificate`); until that is fixed they run only at full size or with EABS_NB_CERT=1.
+#: Compiled JAX computations intermittently never complete on the CPU backend of jax 0.10 on
+#: the 2-core development machine (every worker thread idle, the caller waiting in
+#: `block_until_ready`; seen with and without async dispatch and multi-threaded Eigen, also
+#: outside the certificate code); so the certificate section runs only at full size or with
+#: EABS_NB_CERT=1.
 RUN_CERT = (not SMALL) or os.environ.get("EABS_NB_CERT", "") == "1"
 print(f"SMALL={SMALL}, outputs -> {OUT}")
 
@@ -228,10 +230,10 @@ if RUN_CERT:
     p = make_params()
     M = scaled_model(p, "paper")
     region = observer_region(M)
-    lmis = [lmi_data_from_observer(M, solve_theorem1(M, region=region), "theorem1"),
-            lmi_data_from_observer(M, solve_theorem2(M, rho=1.0, region=region), "theorem2")]
-    sc = scaling_of(M)
-    sweep = boundary_1d(lmis, p, sc, "paper", "c_b", np.geomspace(5e6, 5e8, 41))
+    lmis = [observer_lmi(M, solve_theorem1(M, region=region), "theorem1"),
+            observer_lmi(M, solve_theorem2(M, rho=1.0, region=region), "theorem2")]
+    sc, theta0 = scaling_of(M), theta_of_model(M)
+    sweep = boundary_1d(lmis, p, sc, "paper", theta0, "c_b", np.geomspace(5e6, 5e8, 41))
     print(f"c_b nominal {sweep['nominal']:.3g} N/m; certificate lost below "
           f"{sweep['lower_boundary']} and above {sweep['upper_boundary']} N/m")
     fig, ax = plt.subplots(figsize=(6, 3))
@@ -254,7 +256,7 @@ if RUN_CERT:
     values = {name: float(getattr(p, name)) * rng.uniform(0.8, 1.2, N_CERT)
               for name in ("m", "J_w", "k_b", "c_b")}
     values["nominal.D"] = float(p.nominal.D) * rng.uniform(0.8, 1.2, N_CERT)
-    bc = batch_certificate(lmis, p, sc, "paper", values)
+    bc = batch_certificate(lmis, p, sc, "paper", values, theta0)
     print(f"{N_CERT} samples (m, J_w, k_b, c_b, D within +-20 %): certificate holds on "
-          f"{int(bc.holds.sum())}; worst largest eigenvalue {bc.max_eig.max():.4g}; "
+          f"{int(bc.holds.sum())} (Cholesky verdict); "
           f"{bc.seconds:.2f} s after {bc.compile_seconds:.1f} s of compilation")

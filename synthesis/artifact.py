@@ -106,7 +106,8 @@ def summarize_parts(result) -> dict:
             entry["spectra"] = [_extremes(s) for s in part.spectra]
         elif hasattr(part, "scalars"):           # Theorem 4
             entry.update(certified=True, lmi_margin=float(part.lmi_margin), eps=float(part.eps),
-                         scalars=part.scalars, grid=_jsonable(part.grid))
+                         scalars=part.scalars, grid=_jsonable(part.grid), status=part.status,
+                         outcome=part.outcome)
             entry["spectra"] = [_extremes(s) for s in part.spectra["observer"]]
         out[name] = entry
     return out

@@ -4,7 +4,8 @@
 * ``theorem3``: Observer 1 from Theorem 1, K from step 1, Observer 2 from Theorem 3 step 2
   (the observer designed together with the tracking error, K fixed);
 * ``theorem4``: Observer 1 from Theorem 1, K and Observer 2 from the one-step Theorem 4 over
-  its scalar grid.
+  its scalar grid; where no one-step point certifies, the ``theorem3`` gains if Theorem 4's
+  conditions (31)-(32) are certified at them (``parts["theorem4"].outcome`` says which).
 Every piece is certified (independent numpy check) before a ``GainSet`` is built.
 """
 from __future__ import annotations
@@ -19,7 +20,7 @@ from eabs_jax.ts.premises import check_factorization
 from synthesis.controller import design_controller
 from synthesis.errors import SynthesisError
 from synthesis.lmi_blocks import thm1_system
-from synthesis.region import Region, observer_region_for
+from synthesis.region import SLIP_OBSERVER_DECAY, Region, joint_region, observer_region_for
 from synthesis.scaling import scaled_model
 from synthesis.theorem1 import solve_theorem1
 from synthesis.theorem2 import solve_theorem2
@@ -32,16 +33,39 @@ CONTROLLER_DECAY = 20.0
 #: Default decay (1/s) of the observer error modes (fixed modes exempt) in the paper
 #: factorisation: the fault estimates must settle well inside the 0.5 s detection budget and
 #: a fault's edges must not leak into the other channel's estimate.  The slip factorisation
-#: caps it at 0.8 x its slowest open-loop wheel pole (see ``observer_region_for``).
+#: caps it at ``SLIP_OBSERVER_DECAY`` = 2.6 1/s, the most its region LMIs admit (region.py).
 OBSERVER_DECAY = 40.0
 
 
 def observer_region(M, decay: float | None = OBSERVER_DECAY) -> Region:
-    """The default observer disk of :func:`observer_region_for` with the design decay rate."""
+    """The default observer disk of :func:`observer_region_for` with the design decay rate
+    (``None``: the default decay; slip: at most ``SLIP_OBSERVER_DECAY``)."""
     base = observer_region_for(M, [thm1_system(M, q).A0 for q in range(M.n_rules)])
-    if decay is None or M.factorization == "slip":
+    if decay is None:
         return base
+    if M.factorization == "slip":
+        decay = min(float(decay), SLIP_OBSERVER_DECAY)
     return Region(base.radius, float(decay), base.exempt_fixed)
+
+
+def observer_regions(M, region: Region) -> list:
+    """Regions for Theorems 1-2, tried in order: ``region``, then (slip, if different) the
+    :func:`joint_region` that certifies on every runway preset."""
+    safe = joint_region(M, region)
+    return [region] if safe == region else [region, safe]
+
+
+def first_certified(solver, M, regions, **kwargs):
+    """Solve in the first region whose certificate passes (Clarabel only, no SCS retry, for
+    all but the last region; the last one raises on failure as usual)."""
+    for region in regions[:-1]:
+        try:
+            result = solver(M, region=region, check=False, fallback=False, **kwargs)
+        except SynthesisError:
+            continue
+        if result.certificate.passed:
+            return result
+    return solver(M, region=regions[-1], **kwargs)
 
 
 @dataclass
@@ -83,21 +107,33 @@ def design_gains(params, factorization: str = "paper", design: str = "theorem3",
     region = observer_region(M, observer_decay)
     if observer_radius is not None:
         region = Region(float(observer_radius), region.decay, region.exempt_fixed)
-    obs1 = timed("theorem1", solve_theorem1, M, eps=eps, region=region)
+    obs1 = timed("theorem1", first_certified, solve_theorem1, M, observer_regions(M, region),
+                 eps=eps)
     if design == "theorem4":
+        from synthesis.theorem3 import solve_theorem3
         from synthesis.theorem4 import solve_theorem4
 
-        t4 = timed("theorem4", solve_theorem4, M, rho=rho, region_o=region, **options)
+        def two_step():
+            """Reference for Theorem 4: the Theorem 3 gains (computed only if needed)."""
+            K_ref = timed("controller", design_controller, M, decay=controller_decay).K
+            obs = timed("theorem3", solve_theorem3, M, K_si=K_ref, rho=rho,
+                        region=joint_region(M, region))
+            return K_ref, obs.W, obs.V
+
+        t4 = timed("theorem4", solve_theorem4, M, rho=rho, region_o=joint_region(M, region),
+                   reference=two_step, **options)
         K, W2, V2 = t4.K, t4.W, t4.V
     else:
         ctrl = timed("controller", design_controller, M, decay=controller_decay)
         K = ctrl.K
         if design == "theorem2":
-            obs2 = timed("theorem2", solve_theorem2, M, rho=rho, eps=eps, region=region)
+            obs2 = timed("theorem2", first_certified, solve_theorem2, M,
+                         observer_regions(M, region), rho=rho, eps=eps)
         else:
             from synthesis.theorem3 import solve_theorem3
 
-            obs2 = timed("theorem3", solve_theorem3, M, K_si=K, rho=rho, region=region)
+            obs2 = timed("theorem3", solve_theorem3, M, K_si=K, rho=rho,
+                         region=joint_region(M, region))
         W2, V2 = obs2.W, obs2.V
     gains = GainSet(jnp.asarray(M.S_si), jnp.asarray(M.Q_si), jnp.asarray(obs1.W),
                     jnp.asarray(W2), jnp.asarray(V2), jnp.asarray(K), float(rho))

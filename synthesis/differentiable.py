@@ -117,8 +117,8 @@ class RegularisedObserverSDP:
         s0 = self.systems[0]
         self.n, self.n_y = s0.A0.shape[0], s0.Cm.shape[0]
         self.n_rules = len(self.systems)
-        self.V0, lambdas = fixed_subspace([s.A0 for s in self.systems], s0.Cm)
-        reason = check_fixed_modes(spec.theorem, Region(None, spec.decay), lambdas)
+        self.V0, self.fixed_modes = fixed_subspace([s.A0 for s in self.systems], s0.Cm)
+        reason = check_fixed_modes(spec.theorem, Region(None, spec.decay), self.fixed_modes)
         if reason:
             raise SynthesisError(spec.theorem, reason)
         self.R = complement(self.V0)
@@ -270,8 +270,8 @@ class RegularisedObserverSDP:
             Li = np.linalg.inv(L)[:, None]
             T = Li @ Am @ np.swapaxes(Li, -1, -2)
             g += sp.mu * np.einsum("kjaa->j", T)
-            Tf = T.reshape(T.shape[0], T.shape[1], -1)
-            H += sp.mu * np.einsum("kja,kla->jl", Tf, Tf)
+            Tf = np.moveaxis(T.reshape(T.shape[0], T.shape[1], -1), 1, 0).reshape(T.shape[1], -1)
+            H += sp.mu * (Tf @ Tf.T)                       # a BLAS product, not a naive einsum
         return val, g, H, chols
 
     def _cross(self, x, theta, F0s, As):
@@ -284,9 +284,10 @@ class RegularisedObserverSDP:
             dF0, dA = np.asarray(dF0), np.asarray(dA)      # (k,m,m,2), (k,m,m,n_x,2)
             Si = np.linalg.inv(-(F0 + A @ x))
             dF = dF0 + np.einsum("kabjl,j->kabl", dA, x)
-            # tr(S^-1 dA_j) + tr(S^-1 dF S^-1 A_j)
-            out += self.spec.mu * (np.einsum("kba,kabjl->jl", Si, dA)
-                                   + np.einsum("kab,kbcl,kcd,kdaj->jl", Si, dF, Si, A))
+            # tr(S^-1 dA_j) + tr(S^-1 dF S^-1 A_j); contracted pairwise (BLAS), not naively
+            SdS = np.einsum("kab,kbcl,kcd->kadl", Si, dF, Si, optimize=True)
+            out += self.spec.mu * (np.einsum("kba,kabjl->jl", Si, dA, optimize=True)
+                                   + np.einsum("kadl,kdaj->jl", SdS, A, optimize=True))
         return out
 
     # ------------------------------------------------------------------ feasible start
@@ -416,3 +417,79 @@ def certify(sdp: RegularisedObserverSDP, sol: LayerSolution, margin: float = 1e-
         return certify_theorem1(sdp.M, sol.W, sol.P, float(eps), region, margin)
     from synthesis.theorem2 import certify_theorem2
     return certify_theorem2(sdp.M, sol.W, sol.V, sol.P, float(eps), region, sdp.spec.rho, margin)
+
+
+class TunedObserver:
+    """The layer as the tuner's :class:`eabs_jax.tuning.optimize.ScalarSynthesis`: the tuned
+    subset ``names`` of :data:`SCALARS` (log space; the others stay at ``theta_full0``) ->
+    a ``GainSet`` with the layer's observer gains in place of the base ones.
+
+    ``check`` solves the SDP and runs the independent certificate; any failure (no strictly
+    feasible point, eps at the floor, Newton inaccurate, certificate failed) is a reason string
+    (the tuner then rejects the step), never an accepted step.
+    """
+
+    def __init__(self, sdp: RegularisedObserverSDP, base_gains, names=SCALARS, theta_full0=None,
+                 margin: float = 1e-7):
+        unknown = [n for n in names if n not in SCALARS]
+        if unknown or not names:
+            raise ValueError(f"[lmi] tune: unknown scalar(s) {unknown or names}; choose from "
+                             f"{SCALARS}")
+        if sdp.spec.theorem == "theorem2" and float(base_gains.rho) != sdp.spec.rho:
+            raise ValueError(f"layer rho {sdp.spec.rho} differs from the gains' rho "
+                             f"{base_gains.rho}")
+        self.sdp, self.base, self.margin = sdp, base_gains, margin
+        self.names = tuple(names)
+        self.index = np.array([SCALARS.index(n) for n in self.names])
+        self.theta_full0 = np.asarray(default_theta(1.0) if theta_full0 is None else theta_full0,
+                                      float)
+        self._gains = sdp.gains_fn()
+        self._verdicts: dict = {}
+
+    def full(self, theta):
+        """The full ``(log eps, log r)`` from the tuned subset (JAX, differentiable)."""
+        return jnp.asarray(self.theta_full0).at[self.index].set(theta)
+
+    def initial(self) -> np.ndarray:
+        return self.theta_full0[self.index]
+
+    def gains(self, theta):
+        W, V = self._gains(self.full(theta))
+        if self.sdp.spec.theorem == "theorem1":
+            return self.base._replace(W1=W)
+        return self.base._replace(W2=W, V2=V)
+
+    def solution(self, theta) -> LayerSolution:
+        return self.sdp.cached_solve(np.asarray(self.full(jnp.asarray(theta, float))))
+
+    def check(self, theta) -> str | None:
+        key = tuple(np.asarray(theta, float).tolist())
+        if key not in self._verdicts:
+            self._verdicts[key] = self._verdict(theta)
+        return self._verdicts[key]
+
+    def _verdict(self, theta) -> str | None:
+        try:
+            sol = self.solution(theta)
+        except SynthesisError as err:
+            return str(err)
+        if sol.status != "optimal":
+            return f"Newton {sol.status} (decrement {sol.newton_decrement:.3g})"
+        cert = certify(self.sdp, sol, self.margin)
+        return None if cert.passed else f"certificate failed: {list(cert.failures)}"
+
+    def observer_result(self, theta):
+        """The certified :class:`synthesis.theorem1.ObserverResult` at ``theta`` (for a
+        ``DesignResult`` and its gains artifact)."""
+        from synthesis.solve import SolveInfo
+        from synthesis.theorem1 import ObserverResult
+
+        sol = self.solution(theta)
+        cert = certify(self.sdp, sol, self.margin)
+        eps, r = np.exp(sol.theta)
+        info = SolveInfo(sol.status, "barrier-Newton (differentiable layer)", float("nan"),
+                         float(sol.info["potential"]), [])
+        name = "Theorem 1" if self.sdp.spec.theorem == "theorem1" else "Theorem 2"
+        return ObserverResult(name, sol.W, sol.V, sol.P, float(eps),
+                              Region(float(r), self.sdp.spec.decay), info, cert,
+                              list(self.sdp.fixed_modes))

@@ -9,7 +9,9 @@ class SynthesisError(ValueError):
     and block).
     """
 
-    def __init__(self, theorem: str, reason: str):
+    def __init__(self, theorem: str, reason: str, outcome: str = "failed", details=None):
         self.theorem = theorem
         self.reason = reason
+        self.outcome = outcome          # Theorem 4: "infeasible" or "unsolved"
+        self.details = details          # Theorem 4: the grid table
         super().__init__(f"{theorem}: {reason}")

@@ -43,27 +43,57 @@ class Region:
             " (fixed modes exempt)" if self.exempt_fixed else "")
 
 
-def default_observer_region(dt: float = DEFAULT_DT, A0_vertices=None, slow_limit=None) -> Region:
-    """Observer disk ``r = max(0.8/dt, 1.15 max_q |eig(A0_q)|)``, decay 10 1/s (fixed modes exempt).
+#: Observer decay (1/s) of the slip factorisation: the largest on a 0.1 grid for which the
+#: region LMIs alone (default disk, decay, one common P over the 8 vertices) are feasible.
+#: At 2.8 1/s Clarabel returns an infeasibility certificate (the low-speed, high-stiffness
+#: vertex 3 with its wheel pole at -2.8e3 1/s and the high-speed, low-stiffness vertex 4, whose
+#: sensor-fault/wheel-speed separation mode sits at the open-loop wheel pole -2.35 1/s and is
+#: observable only through the speed row, cannot share a P inside the disk).  2.6 1/s is
+#: 10.4 x the paper factorisation's fixed mode -B_w/J_w = -0.25 1/s.
+SLIP_OBSERVER_DECAY = 2.6
+
+
+def default_observer_region(dt: float = DEFAULT_DT, A0_vertices=None,
+                            decay: float = 10.0) -> Region:
+    """Observer disk ``r = max(0.8/dt, 1.15 max_q |eig(A0_q)|)`` and a decay rate (fixed modes
+    exempt).
 
     0.8/dt keeps |lambda dt| <= 0.8, well inside RK4's 2.78.  In the slip factorisation the
-    mode that separates a wheel-speed sensor fault from the wheel speed stays near the open-loop
-    wheel pole (~ -2.8e3 1/s at low speed; only weakly observable through the v row), so the
-    disk has to contain the open-loop spectrum there, and that weakly observable mode stays
-    near the open-loop wheel pole, as slow as ~ -2.3 1/s at the high-speed low-stiffness
-    vertex: ``slow_limit`` (the smallest |A22_q|) caps the decay at ``0.8 slow_limit``.
+    open-loop wheel poles reach ~ -2.8e3 1/s at low speed, so the disk has to contain the
+    open-loop spectrum there.
     """
     r = 0.8 / dt
-    decay = 10.0 if slow_limit is None else float(min(10.0, 0.8 * slow_limit))
     if A0_vertices is not None:
         r = max(r, 1.15 * max(np.max(np.abs(np.linalg.eigvals(a))) for a in A0_vertices))
-    return Region(radius=float(r), decay=decay)
+    return Region(radius=float(r), decay=float(decay))
+
+
+def slip_safe_decay(M) -> float:
+    """Slip-factorisation observer decay that certifies on every runway preset:
+    ``0.8 min_q |A22_q|`` (dry 1.86, wet 1.36, snow 0.72, ice 0.37 1/s).
+
+    Used by the joint designs (Theorems 3-4), where :data:`SLIP_OBSERVER_DECAY` is out of reach
+    (Theorem 3 at 2.5-2.6 1/s: Clarabel fails, SCS "inaccurate" with vertex LMIs at +5e-3 ...
+    +0.3, for v in cm/s, 1/300 and 1/1000 m/s), and by Theorems 1-2 where that decay does not
+    certify (every preset but dry: the separation mode cannot be pushed much beyond the
+    slowest open-loop wheel pole, wet fails at 1.05 min|A22|).
+    """
+    return float(0.8 * np.min(np.abs(M.A[:, 1, 1])))
+
+
+def joint_region(M, region: Region) -> Region:
+    """Observer region of the joint designs (Theorems 3-4): slip caps the decay at
+    :func:`slip_safe_decay`."""
+    if M.factorization != "slip":
+        return region
+    return Region(region.radius, min(region.decay, slip_safe_decay(M)), region.exempt_fixed)
 
 
 def observer_region_for(M, A0_vertices, dt: float = DEFAULT_DT) -> Region:
-    """Default observer region of a scaled model (paper: the fixed mode is exempt instead)."""
-    slow = None if M.factorization == "paper" else float(np.min(np.abs(M.A[:, 1, 1])))
-    return default_observer_region(dt, A0_vertices, slow)
+    """Default observer region of a scaled model: decay 10 1/s (paper; the fixed mode exempt),
+    :data:`SLIP_OBSERVER_DECAY` (slip)."""
+    decay = 10.0 if M.factorization == "paper" else SLIP_OBSERVER_DECAY
+    return default_observer_region(dt, A0_vertices, decay)
 
 
 def default_controller_region(A_vertices, dt: float = DEFAULT_DT) -> Region:

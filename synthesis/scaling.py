@@ -71,21 +71,32 @@ class ScaledModel:
 
 
 def make_scaling(n_fs: int = 1, n_fa: int = 1, state_scale=DEFAULT_STATE_SCALE,
-                 sigma_tau: float = 1.0) -> Scaling:
+                 sigma_tau: float = 1.0, output_scale=None) -> Scaling:
+    """``output_scale=None``: ``Ty = Tx`` (C = I)."""
     Tx = np.diag(np.asarray(state_scale, float))
+    Ty = Tx.copy() if output_scale is None else np.diag(np.asarray(output_scale, float))
     Sw = np.eye(5)
     Sw[0, 0] = float(sigma_tau) if sigma_tau > 0 else 1.0
-    return Scaling(Tx=Tx, Ty=Tx.copy(), Tfs=np.eye(n_fs), Tfa=np.eye(n_fa), Sw=Sw)
+    return Scaling(Tx=Tx, Ty=Ty, Tfs=np.eye(n_fs), Tfa=np.eye(n_fa), Sw=Sw)
+
+
+#: Slip-factorisation state scales: as the default, but v in cm/s.  There the wheel speed
+#: enters the speed row (``A12 ~ 0.005 ... 7``) and the sensor-fault/wheel-speed separation
+#: is observable only through it; with v in m/s the observer LMIs with the decay bound are
+#: ill-conditioned (P eigenvalues 1 ... 1e5, Clarabel fails, SCS "inaccurate" above a decay of
+#: 1.9 1/s), with v in cm/s they solve "optimal" at 2.6 1/s.  (Speed in units of 1/30 m/s,
+#: the ``sqrt(A21/A12)`` balance, and 1/10 m/s stay inaccurate; 1/300 m/s works too.)
+SLIP_STATE_SCALE = (1e2, 1.0, 1e-3, 1e-1)
 
 
 def default_state_scale(params, factorization: str):
-    """:data:`DEFAULT_STATE_SCALE` for both factorisations (balancing w against v in the slip
-    factorisation was tried and made the solver's numerics worse)."""
-    return DEFAULT_STATE_SCALE
+    """:data:`DEFAULT_STATE_SCALE` (paper) or :data:`SLIP_STATE_SCALE` (slip)."""
+    return SLIP_STATE_SCALE if factorization == "slip" else DEFAULT_STATE_SCALE
 
 
 def scaled_model(params, factorization: str = "paper", G=None, H=None,
-                 state_scale=None, normalise_disturbance: bool = True) -> ScaledModel:
+                 state_scale=None, normalise_disturbance: bool = True,
+                 output_scale=None) -> ScaledModel:
     """Vertex matrices of ``eabs_jax.ts.ts_model`` in the solver's scaled coordinates.
 
     ``S, Q`` come from :func:`eabs_jax.gains.output_equivalence` in SI and are transformed
@@ -97,7 +108,7 @@ def scaled_model(params, factorization: str = "paper", G=None, H=None,
     A, B, C = (np.asarray(a, float) for a in (m.A, m.B, m.C))
     Gm, Hm, E, D = (np.asarray(a, float) for a in (m.G, m.H, m.E, m.D))
     sc = make_scaling(Gm.shape[1], Hm.shape[1], state_scale,
-                      float(params.sigma_tau) if normalise_disturbance else 1.0)
+                      float(params.sigma_tau) if normalise_disturbance else 1.0, output_scale)
     Tx, Ty, Txb = sc.Tx, sc.Ty, sc.Txb
     iTx, iTy, iTxb = (np.linalg.inv(T) for T in (Tx, Ty, Txb))
     S_si, Q_si = output_equivalence(C, Gm)

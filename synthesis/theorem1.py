@@ -73,11 +73,12 @@ def certify_theorem1(M: ScaledModel, W_si, P, eps, region, margin=DEFAULT_MARGIN
 
 def solve_theorem1(M: ScaledModel, eps: float | None = None, region: Region | None = None,
                    delta: float = 1e-6, p_min: float = 1e-3, margin: float = DEFAULT_MARGIN,
-                   check: bool = True) -> ObserverResult:
+                   check: bool = True,
+                   fallback: bool = True) -> ObserverResult:
     systems = [thm1_system(M, q) for q in range(M.n_rules)]
     region = (observer_region_for(M, [s.A0 for s in systems]) if region is None
               else region)
-    d = design_brl(NAME, systems, eps, region, delta=delta, p_min=p_min)
+    d = design_brl(NAME, systems, eps, region, delta=delta, p_min=p_min, fallback=fallback)
     W = unscale_observer(M.scaling, d.Gamma)
     cert = certify_theorem1(M, W, d.P, d.eps, region, margin, d.R)
     if check:

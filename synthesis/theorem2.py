@@ -41,11 +41,12 @@ def certify_theorem2(M, W_si, V_si, P, eps, region, rho, margin=DEFAULT_MARGIN, 
 
 def solve_theorem2(M: ScaledModel, rho: float = 1.0, eps: float | None = None,
                    region: Region | None = None, delta: float = 1e-6, p_min: float = 1e-3,
-                   margin: float = DEFAULT_MARGIN, check: bool = True) -> ObserverResult:
+                   margin: float = DEFAULT_MARGIN, check: bool = True,
+                   fallback: bool = True) -> ObserverResult:
     systems = [thm2_system(M, q, rho) for q in range(M.n_rules)]
     region = (observer_region_for(M, [s.A0 for s in systems]) if region is None
               else region)
-    d = design_brl(NAME, systems, eps, region, delta=delta, p_min=p_min)
+    d = design_brl(NAME, systems, eps, region, delta=delta, p_min=p_min, fallback=fallback)
     W_s, V_s = split_gamma(d.Gamma, M.S.shape[0])
     W, V = unscale_observer(M.scaling, W_s, V_s)
     cert = certify_theorem2(M, W, V, d.P, d.eps, region, rho, margin, d.R)

@@ -17,7 +17,7 @@ from synthesis.certificate import DEFAULT_MARGIN
 from synthesis.errors import SynthesisError
 from synthesis.lmi_blocks import ErrorSystem, thm3_system
 from synthesis.observer_design import design_brl
-from synthesis.region import Region, fixed_subspace, observer_region_for
+from synthesis.region import Region, fixed_subspace, joint_region, observer_region_for
 from synthesis.scaling import ScaledModel, scale_controller, unscale_observer
 from synthesis.theorem1 import ObserverResult
 from synthesis.theorem2 import certify_observer2, split_gamma
@@ -69,7 +69,7 @@ def solve_theorem3(M: ScaledModel, K_si, rho: float = 1.0, eps: float | None = N
     systems = thm3_systems(M, K_si, rho)
     n_top = M.A.shape[1] - 1
     if region is None:
-        region = observer_region_for(M, [s.A0[n_top:, n_top:] for s in systems])
+        region = joint_region(M, observer_region_for(M, [s.A0[n_top:, n_top:] for s in systems]))
     if eps is None:
         best, tried = None, []
         for k in range(EPS_TRIES):

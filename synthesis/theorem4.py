@@ -13,12 +13,20 @@ reference ``v_r = v_hat`` (SPEC 4), ``e_r,v = v - v_hat`` *is* the observer's sp
 ``N = [A_rv, -B_r K_r]`` on ``e_x = [e_v; e_x,rr]``; K has a zero speed column.  Posed with
 the full 4-state ``e_r`` as printed, the uncontrollable speed mode (-0.005 1/s) coupled into the
 wheel row by ``A21`` (up to ~500 1/s in scaled units) makes (31) numerically infeasible
-(Clarabel fails at every grid point, SCS ends "inaccurate").  The e_x weight of the
+(Clarabel fails at every grid point, SCS ends "inaccurate").  theta_1 has to be large
+(:data:`DEFAULT_GRID`); with theta_1 <= 1 no grid point solves.  The e_x weight of the
 decomposition (36) is ``Y_x = diag(y_v, P_d1,rr)`` (y_v a free scalar), so that the congruence
-``diag(Pb_r, diag(1, Pb_r), I, I)`` keeps every block linear.  Pole regions: the controller disk/decay (decay on
-[w, Pa, wm]) in the dual variables, the observer disk/decay in the primal ones.
+``diag(Pb_r, diag(1, Pb_r), I, I)`` keeps every block linear.  Pole regions: the controller
+disk/decay (decay on [w, Pa, wm]) in the dual variables, the observer disk/decay in the
+primal ones.
 The certificate re-checks Theta_1, Theta_2 of (40)-(41), which (31)-(32) imply by congruence
 and Schur complements, with the recovered gains, plus P > 0 and Hurwitz vertex matrices.
+
+Measured (default grid): the slip factorisation solves in one step (4 of 6 points
+certified).  The paper factorisation's one-step solve fails numerically at every point (the
+fixed observer mode -B_w/J_w drives eps_4 to ~1e6); there :func:`solve_at_gains` at the
+two-step Theorem 3 gains certifies (40)-(41) at theta_1 = 100, which shows that (31)-(32) are
+feasible (not infeasible) and gives a certified Theorem 4 solution with those gains.
 """
 from __future__ import annotations
 
@@ -34,14 +42,21 @@ from synthesis.errors import SynthesisError
 from synthesis.lmi_blocks import (Thm4Data, _I_eps, blkdiag, bmat, he, sym, thm4_data,
                                   zeros)
 from synthesis.region import (Region, default_controller_region, dual_region, fixed_subspace,
-                              in_region, primal_region)
-from synthesis.scaling import ScaledModel, unscale_controller, unscale_observer
+                              in_region, joint_region, primal_region)
+from synthesis.scaling import (ScaledModel, scale_controller, scale_observer,
+                               unscale_controller, unscale_observer)
 from synthesis.solve import solve
 
 NAME = "Theorem 4"
 TRACKED = (1, 2, 3)
-#: Default scalar grid (gamma, theta_1, theta_2): 2 x 3 x 2 points.
-DEFAULT_GRID = {"gamma": (1.0, 10.0), "theta1": (0.01, 0.1, 1.0), "theta2": (0.1, 1.0)}
+#: Default scalar grid (gamma, theta_1, theta_2): 2 x 3 x 1 points.  theta_1 must cover the
+#: observer-error coupling ``-B K e_x`` of the tracking error in (31): by the Schur complement
+#: ``theta_1 P_d1 > (P_d1 B K)' (-He(P_d1 A_cl))^-1 (P_d1 B K)``, about ``|B K|^2 / decay``
+#: ~ 1e3 in scaled units; at theta_1 <= 100 the conditions are infeasible even at the Theorem 3
+#: gains (Clarabel certificate, slip), at 1e3 ... 1e6 feasible there; in the paper
+#: factorisation feasible there at 1e2 (gamma 1 and 10), not at 30 or 300.  theta_2 only scales
+#: the free P_d3 (theta_2 P_d3 is the only way P_d3 enters (31)-(32)): one value suffices.
+DEFAULT_GRID = {"gamma": (1.0, 10.0), "theta1": (1e2, 1e3, 1e4), "theta2": (1.0,)}
 
 
 @dataclass
@@ -57,9 +72,16 @@ class Theorem4Result:
     grid: list = field(default_factory=list)   # one dict per grid point
     spectra: dict = field(default_factory=dict)
     time_s: float = 0.0
+    status: str = ""                            # solver status at the chosen point
+    outcome: str = "solved"                     # or "feasible_at_reference"
 
 
 R_IDX = np.asarray(CONTROLLED)
+
+
+def _scalar_block(y):
+    """A scalar (number or cvxpy scalar) as a 1 x 1 block."""
+    return cp.reshape(y, (1, 1), order="C") if isinstance(y, cp.Expression) else np.atleast_2d(y)
 
 
 def reduced_blocks(d: Thm4Data):
@@ -83,8 +105,7 @@ def lmi1_reduced(d: Thm4Data, Pb, Kb, y_v, P3, gamma, th1, th2, eps41):
     N = cp.hstack([A_rv, -B_r @ Kb]) if isinstance(Kb, cp.Expression) else np.hstack(
         [A_rv, -B_r @ Kb])
     Z = zeros
-    Yx = blkdiag(cp.reshape(y_v, (1, 1), order="C"), Pb) if isinstance(Pb, cp.Expression) \
-        else blkdiag(np.atleast_2d(y_v), Pb)
+    Yx = blkdiag(_scalar_block(y_v), Pb)
     r1 = [he(A_rr @ Pb + B_r @ Kb), N, B_r @ d.H, Ebr + Pb @ C.T @ D1, Pb @ C.T]
     r2 = [N.T, -th1 * Yx, Z(n_x, n_fa), Z(n_x, n_br), Z(n_x, n_r)]
     r3 = [(B_r @ d.H).T, Z(n_fa, n_x), -th2 * P3, Z(n_fa, n_br), Z(n_fa, n_r)]
@@ -150,21 +171,22 @@ def _solve_point(M: ScaledModel, data, rho, gamma, th1, th2, region_c: Region,
 
 
 def theta1_reduced(d: Thm4Data, P1, K_r, y_v, P3, gamma, th1, th2, eps41):
-    """Unreduced Theta_1 (before congruence and Schur) for the speed-eliminated error."""
+    """Unreduced Theta_1 (before congruence and Schur) for the speed-eliminated error.
+
+    Linear in ``P1, y_v, P3, eps41`` for a fixed gain (numpy or cvxpy variables)."""
     A_rr, A_rv, B_r, Ebr = reduced_blocks(d)
     n_r, n_x, n_fa = len(R_IDX), d.n_x, d.n_fa
     D1 = np.hstack([d.D1[:, :d.D1.shape[1] - n_x], zeros(n_r, n_r)])
     Acl = A_rr + B_r @ K_r
     N = np.hstack([A_rv, -B_r @ K_r])
-    Yx = blkdiag(np.atleast_2d(y_v), P1)
+    Yx = blkdiag(_scalar_block(y_v), P1)
     Z = zeros
     n_br = Ebr.shape[1]
-    r1 = [P1 @ Acl + Acl.T @ P1 + (gamma + 1.0) * np.eye(n_r), P1 @ N, P1 @ B_r @ d.H,
-          P1 @ Ebr + D1]
+    r1 = [he(P1 @ Acl) + (gamma + 1.0) * np.eye(n_r), P1 @ N, P1 @ B_r @ d.H, P1 @ Ebr + D1]
     r2 = [r1[1].T, -th1 * Yx, Z(n_x, n_fa), Z(n_x, n_br)]
     r3 = [r1[2].T, Z(n_fa, n_x), -th2 * P3, Z(n_fa, n_br)]
     r4 = [r1[3].T, Z(n_br, n_x), Z(n_br, n_fa), -eps41 * np.eye(n_br) + D1.T @ D1]
-    return np.block([r1, r2, r3, r4])
+    return sym(bmat([r1, r2, r3, r4]))
 
 
 def theta2_reduced(d: Thm4Data, P2, Gamma, P3, P1, y_v, gamma, th1, th2, eps41, eps42):
@@ -172,10 +194,39 @@ def theta2_reduced(d: Thm4Data, P2, Gamma, P3, P1, y_v, gamma, th1, th2, eps41, 
     n_fs = d.n_fs
     X = d.At - Gamma @ d.Ct
     Zm = d.Et - Gamma @ d.Dt
-    Y = blkdiag(th1 * blkdiag(np.atleast_2d(y_v), P1), zeros(n_fs, n_fs), th2 * P3)
-    t11 = P2 @ X + X.T @ P2 + (1.0 + 1.0 / gamma) * d.Ghat.T @ d.Ghat + d.Ct.T @ d.Ct + Y
+    Y = blkdiag(th1 * blkdiag(_scalar_block(y_v), P1), zeros(n_fs, n_fs), th2 * P3)
+    t11 = he(P2 @ X) + (1.0 + 1.0 / gamma) * d.Ghat.T @ d.Ghat + d.Ct.T @ d.Ct + Y
     t12 = P2 @ Zm + d.Ghat.T @ d.D2eta + d.Ct.T @ d.Dt
-    return np.block([[t11, t12], [t12.T, -_I_eps(d, eps41, eps42) + d.Dt.T @ d.Dt]])
+    return sym(bmat([[t11, t12], [t12.T, -_I_eps(d, eps41, eps42) + d.Dt.T @ d.Dt]]))
+
+
+def solve_at_gains(data, K_s, Gamma, gamma, th1, th2, delta: float = 1e-3,
+                   p_min: float = 1.0):
+    """Theta_1, Theta_2 of (40)-(41) at *fixed* gains (scaled ``K_s``, ``Gamma``): an LMI in
+    ``P_d1, P_d2, P_d3, y_v, eps_41, eps_42`` (eps_4 minimised, ``P >= p_min I``).
+
+    A point found here satisfies (31)-(32) by the same congruence and Schur complements, so
+    it shows that Theorem 4's conditions are feasible at known gains (e.g. the two-step
+    Theorem 3 design) where the one-step solve fails numerically.  Returns
+    ``(solution or None, SolveInfo)`` in the format of :func:`certify_theorem4`.
+    """
+    n_r, n_e, n_fa = len(R_IDX), data[0].At.shape[0], data[0].n_fa
+    P1 = cp.Variable((n_r, n_r), symmetric=True)
+    P2 = cp.Variable((n_e, n_e), symmetric=True)
+    P3 = cp.Variable((n_fa, n_fa), symmetric=True)
+    y_v, eps41, eps42 = (cp.Variable(nonneg=True) for _ in range(3))
+    cons = [P1 >> p_min * np.eye(n_r), P2 >> p_min * np.eye(n_e), P3 >> p_min * np.eye(n_fa)]
+    for q, d in enumerate(data):
+        T1 = theta1_reduced(d, P1, K_s[q][:, 1:], y_v, P3, gamma, th1, th2, eps41)
+        T2 = theta2_reduced(d, P2, Gamma[q], P3, P1, y_v, gamma, th1, th2, eps41, eps42)
+        cons += [T1 << -delta * np.eye(T1.shape[0]), T2 << -delta * np.eye(T2.shape[0])]
+    problem = cp.Problem(cp.Minimize(eps41 + eps42), cons)
+    info = solve(problem, NAME + " (at fixed gains)", raise_on_fail=False, fallback=False)
+    if problem.status not in ("optimal", "optimal_inaccurate"):
+        return None, info
+    return dict(Pb=np.linalg.inv(P1.value), y_v=float(y_v.value), P2=np.asarray(P2.value),
+                P3=np.atleast_2d(P3.value), K_s=np.asarray(K_s), Gamma=np.asarray(Gamma),
+                eps41=float(eps41.value), eps42=float(eps42.value)), info
 
 
 def certify_theorem4(M: ScaledModel, data, sol, gamma, th1, th2, region_c, region_o,
@@ -213,26 +264,37 @@ def certify_theorem4(M: ScaledModel, data, sol, gamma, th1, th2, region_c, regio
     return -worst, spectra, failures
 
 
-def solve_theorem4(M: ScaledModel, rho: float = 1.0, grid: dict | None = None,
-                   region_c: Region | None = None, region_o: Region | None = None,
-                   delta: float = 1e-6) -> Theorem4Result:
-    """Grid search over (gamma, theta_1, theta_2); the certified point of least eps_4 wins.
+ONE_STEP, AT_REFERENCE = "one-step", "at reference gains"
 
-    Raises ``SynthesisError`` with the whole grid table when no point is certified.
-    """
-    from synthesis.design import observer_region
 
-    grid = DEFAULT_GRID if grid is None else grid
-    data = [thm4_data(M, q, rho, TRACKED) for q in range(M.n_rules)]
-    region_c = default_controller_region(M.A) if region_c is None else region_c
-    region_o = observer_region(M) if region_o is None else region_o
-    table, best = [], None
-    t0 = time.perf_counter()
-    for gamma, th1, th2 in itertools.product(grid["gamma"], grid["theta1"], grid["theta2"]):
+def grid_outcome(table) -> str:
+    """``"solved"`` (a certified one-step point), ``"feasible_at_reference"`` (no one-step
+    point, but (31)-(32) certified at the reference gains), ``"infeasible"`` (the solver's
+    infeasibility certificate at every one-step point) or ``"unsolved"`` (none of these)."""
+    def certified(mode):
+        return any(r["certified"] for r in table if r.get("mode", ONE_STEP) == mode)
+
+    if certified(ONE_STEP):
+        return "solved"
+    if certified(AT_REFERENCE):
+        return "feasible_at_reference"
+    one_step = [r for r in table if r.get("mode", ONE_STEP) == ONE_STEP]
+    return "infeasible" if all(r["status"] == "infeasible" for r in one_step) else "unsolved"
+
+
+def _short(status: str) -> str:
+    return "solver_error" if status.startswith("solver_error") else status
+
+
+def _grid_pass(M, data, points, mode, solve_point, region_c, region_o, table):
+    """Solve and certify every grid point; append the rows; the best certified point."""
+    best = None
+    for gamma, th1, th2 in points:
         start = time.perf_counter()
-        sol, info = _solve_point(M, data, rho, gamma, th1, th2, region_c, region_o, delta)
-        row = {"gamma": gamma, "theta1": th1, "theta2": th2, "status": info.status,
-               "solve_s": time.perf_counter() - start, "eps4": None, "certified": False}
+        sol, info = solve_point(gamma, th1, th2)
+        row = {"mode": mode, "gamma": gamma, "theta1": th1, "theta2": th2,
+               "status": _short(info.status), "solve_s": time.perf_counter() - start,
+               "eps4": None, "certified": False}
         if sol is not None:
             row["eps4"] = sol["eps41"] + sol["eps42"]
             margin, spectra, failures = certify_theorem4(M, data, sol, gamma, th1, th2,
@@ -241,15 +303,52 @@ def solve_theorem4(M: ScaledModel, rho: float = 1.0, grid: dict | None = None,
             if not failures and (best is None or row["eps4"] < best[0]["eps4"]):
                 best = (row, sol, spectra)
         table.append(row)
+    return best
+
+
+def solve_theorem4(M: ScaledModel, rho: float = 1.0, grid: dict | None = None,
+                   region_c: Region | None = None, region_o: Region | None = None,
+                   delta: float = 1e-6, reference=None) -> Theorem4Result:
+    """Grid search over (gamma, theta_1, theta_2); the certified point of least eps_4 wins.
+
+    One-step solve first.  If no grid point certifies and ``reference`` is given (a callable
+    returning SI gains ``(K, W, V)``, e.g. the two-step Theorem 3 design), (40)-(41) are solved
+    at those fixed gains over the same grid (:func:`solve_at_gains`): a certified point there
+    shows that Theorem 4's conditions hold at the reference gains, which are then returned
+    (``mode`` says which).  Raises ``SynthesisError`` (``outcome`` "infeasible" or
+    "unsolved", the grid table in ``details``) when nothing certifies.
+    """
+    from synthesis.design import observer_region
+
+    grid = DEFAULT_GRID if grid is None else grid
+    data = [thm4_data(M, q, rho, TRACKED) for q in range(M.n_rules)]
+    region_c = default_controller_region(M.A) if region_c is None else region_c
+    region_o = joint_region(M, observer_region(M)) if region_o is None else region_o
+    points = list(itertools.product(grid["gamma"], grid["theta1"], grid["theta2"]))
+    table = []
+    t0 = time.perf_counter()
+    best = _grid_pass(M, data, points, ONE_STEP, lambda g, t1, t2: _solve_point(
+        M, data, rho, g, t1, t2, region_c, region_o, delta), region_c, region_o, table)
+    if best is None and reference is not None:
+        K_si, W_si, V_si = reference()
+        K_s = scale_controller(M.scaling, K_si)
+        Gamma = np.concatenate(scale_observer(M.scaling, W_si, V_si), axis=1)
+        best = _grid_pass(M, data, points, AT_REFERENCE, lambda g, t1, t2: solve_at_gains(
+            data, K_s, Gamma, g, t1, t2), region_c, region_o, table)
     if best is None:
-        statuses = sorted({r["status"] for r in table})
-        raise SynthesisError(NAME, f"no grid point certified (solver statuses {statuses}); "
-                                   f"grid: {[(r['gamma'], r['theta1'], r['theta2'], r['status']) for r in table]}")
+        outcome = grid_outcome(table)
+        verdict = ("shown infeasible: Clarabel returned an infeasibility certificate at every "
+                   "grid point" if outcome == "infeasible" else
+                   "neither solved nor shown infeasible: no grid point certified")
+        points = [(r["mode"], r["gamma"], r["theta1"], r["theta2"], r["status"]) for r in table]
+        raise SynthesisError(NAME, f"{verdict}; grid (mode, gamma, theta1, theta2, status): "
+                                   f"{points}", outcome=outcome, details=table)
     row, sol, spectra = best
     W_s, V_s = sol["Gamma"][:, :M.S.shape[0]], sol["Gamma"][:, M.S.shape[0]:]
     W, V = unscale_observer(M.scaling, W_s, V_s)
     return Theorem4Result(unscale_controller(M.scaling, sol["K_s"]), W, V,
                           {"gamma": row["gamma"], "theta1": row["theta1"],
                            "theta2": row["theta2"], "eps41": sol["eps41"],
-                           "eps42": sol["eps42"]}, row["eps4"], row["lmi_margin"], table,
-                          spectra, time.perf_counter() - t0)
+                           "eps42": sol["eps42"], "mode": row["mode"]}, row["eps4"],
+                          row["lmi_margin"], table, spectra, time.perf_counter() - t0,
+                          row["status"], grid_outcome(table))

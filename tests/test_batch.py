@@ -1,5 +1,7 @@
 """Batch engine: sampling is a pure function of (seed, run index); rows are bitwise identical
-whatever the chunk size and the number of devices (4 host devices in a subprocess)."""
+whatever the chunk size and whatever the number of devices >= 2 (meshes of 1, 2 and 4 of the 4
+host devices of one subprocess); 1 device vs several: samples and decisions exact, float
+metrics within 1e-14 relative (see the test)."""
 from __future__ import annotations
 
 import os
@@ -18,6 +20,7 @@ from eabs_jax.closed_loop import LoopConfig
 
 SCRIPT = textwrap.dedent("""
     import sys, numpy as np, jax
+    from jax.sharding import Mesh
     jax.config.update("jax_enable_x64", True)
     from eabs_jax.batch import *
     from eabs_jax.closed_loop import LoopConfig, default_evaluation
@@ -37,23 +40,24 @@ SCRIPT = textwrap.dedent("""
     evaluation = default_evaluation(0.2, (1.0, 0.05), 0.4)
     config = LoopConfig(window_capacity=202)
     out = {}
-    for size in [int(s) for s in sys.argv[2].split(",")]:
-        runner = ChunkRunner(space, make_params(), gains, config, 1e-3, 1200, size, lane_width=4)
+    for devices, size in [(1, 4), (1, 12), (2, 8), (4, 32)]:
+        mesh = Mesh(np.array(jax.local_devices()[:devices]), ("runs",))
+        runner = ChunkRunner(space, make_params(), gains, config, 1e-3, 1200, size, mesh=mesh,
+                             lane_width=4)
         parts = [to_columns(*runner.run(base_key(7), c, evaluation)[1:])
                  for c in chunks(np.arange(20), runner.chunk_size)]
         for k in parts[0]:
-            out[f"{size}:{k}"] = np.concatenate([p[k] for p in parts])
+            out[f"{devices}x{size}:{k}"] = np.concatenate([p[k] for p in parts])
     out["devices"] = np.array(len(jax.local_devices()))
     np.savez(sys.argv[1], **{k: (v.astype(str) if v.dtype == object else v) for k, v in out.items()})
 """)
 
 
-def _run(tmp_path, name, sizes, devices):
+def _run(tmp_path, devices):
     env = dict(os.environ)
     env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
-    path = tmp_path / f"{name}.npz"
-    subprocess.run([sys.executable, "-c", SCRIPT, str(path), sizes], env=env, check=True,
-                   timeout=600)
+    path = tmp_path / "rows.npz"
+    subprocess.run([sys.executable, "-c", SCRIPT, str(path)], env=env, check=True, timeout=600)
     return dict(np.load(path))
 
 
@@ -91,21 +95,25 @@ def test_chunk_size_from_memory_budget():
 
 
 def test_rows_identical_across_chunk_sizes_and_devices(tmp_path):
-    one = _run(tmp_path, "one", "4,12", 1)
-    four = _run(tmp_path, "four", "8,16", 4)
-    assert int(one["devices"]) == 1 and int(four["devices"]) == 4
-    columns = [k.split(":", 1)[1] for k in one if k.startswith("4:")]
-    for name in columns:
-        ref, ref4 = one[f"4:{name}"], four[f"8:{name}"]
-        exact = lambda a, b: np.array_equal(a, b, equal_nan=a.dtype.kind in "fc")
-        # bitwise across chunk sizes for a fixed device count (fixed lane width)
-        assert exact(ref, one["12:" + name]), name
-        assert exact(ref4, four["16:" + name]), name
-        # across device counts: bitwise for samples and decisions; float metrics have been
-        # seen to differ in the last bits (~5e-15 relative) between 1 and 4 host devices
-        if ref.dtype.kind == "f":
-            np.testing.assert_allclose(ref4, ref, rtol=1e-12, atol=0, equal_nan=True,
+    rows = _run(tmp_path, 4)
+    assert int(rows["devices"]) == 4
+    column = lambda run, name: rows[f"{run}:{name}"]
+    exact = lambda a, b: np.array_equal(a, b, equal_nan=a.dtype.kind in "fc")
+    names = [k.split(":", 1)[1] for k in rows if k.startswith("1x4:")]
+    for name in names:
+        one, two, four = column("1x4", name), column("2x8", name), column("4x32", name)
+        # bitwise across chunk sizes: 1 device, 1 vs 3 lanes per chunk
+        assert exact(one, column("1x12", name)), name
+        # bitwise across chunk sizes and device counts >= 2: 2 devices x 1 lane, chunks of 8
+        # (8 + 8 + 4 runs) vs 4 devices x 2 lanes, one padded chunk of 32
+        assert exact(two, four), name
+        # 1 device vs >= 2: shard_map over a 1-device mesh is inlined and XLA compiles it
+        # without the SPMD partitioner; the two optimised programs differ (fusion boundaries,
+        # operand order), so float metrics may differ in the last bit (seen: 1 ulp in
+        # peak_J1/peak_J2 of 2 of 20 rows); samples and decisions are exact
+        if one.dtype.kind == "f":
+            np.testing.assert_allclose(four, one, rtol=1e-14, atol=0, equal_nan=True,
                                        err_msg=name)
         else:
-            assert exact(ref, ref4), name
-    assert np.isfinite(one["4:peak_J1"]).all()
+            assert exact(one, four), name
+    assert np.isfinite(column("1x4", "peak_J1")).all()

@@ -188,7 +188,8 @@ def test_eabs_bench_quick_runs(tmp_path):
     tiny = dict(steps=20, batches=[1, 4], numpy_steps=5, numpy_batches=[1, 4], scipy_runs=1,
                 scipy_steps=3, diffrax_batches=[4], grad_batch=2, grad_steps=16, devices=[1, 2],
                 device_batch=4, device_steps=10, repeats=2, matmul_n=64, landing_steps=20,
-                unrolls=[1], latency_calls=3, gains="standin")
+                unrolls=[1], latency_calls=3, gains="standin", lane=2, lanes_batch=4,
+                lanes=[2], grad_memory_batch=2, grad_memory_steps=16)
     rc = main(["bench", "--quick", "--out", str(tmp_path), "--sizes", json.dumps(tiny)])
     assert rc == 0
     result = json.loads((tmp_path / "bench.json").read_text())
@@ -199,3 +200,7 @@ def test_eabs_bench_quick_runs(tmp_path):
     assert result["machine"]["blas"]["corename"]
     assert set(result["devices"]["by_devices"]) == {"1", "2"}
     assert all("steps_per_s" in v for v in result["devices"]["by_devices"].values())
+    # the lane layout ran beside the one-wide vmap, and the full-horizon gradient was sized
+    assert set(result["lanes"]["by_lane"]) == {"2"}
+    assert "4" in result["throughput"]["results"]["eabs_jax_one_vmap"]
+    assert result["grad"]["full_horizon_memory"]["total_gib"] > 0

@@ -7,6 +7,9 @@ import pytest
 from closed_loop_fixtures import gains
 from eabs_jax.closed_loop import (LoopConfig, default_evaluation, make_scenario, paper_scenarios,
                                   simulate, simulate_jit)
+from eabs_jax.closed_loop.metrics import accumulators_init, finalize
+from eabs_jax.closed_loop.simulate import (fault_spans, initial_loop_state, make_body, make_loop,
+                                           scan_steps, window_block)
 from eabs_jax.faults import make_fault
 from eabs_jax.params import make_params
 from studies.reproduce import ReproduceOptions, run_reproduction
@@ -119,3 +122,37 @@ def test_gradient_through_the_loop_matches_finite_differences():
 def test_bad_scenario_input_is_refused(build, match):
     with pytest.raises(ValueError, match=match):
         build()
+
+
+@pytest.mark.parametrize("window", [0.0205, 0.2505])   # n = 20 (< block) and 250 (> block)
+def test_block_window_scan_equals_per_step_scan_bit_for_bit(window):
+    """``scan_steps`` (ring buffer read/written once per block) gives exactly the per-step
+    scan: traces, metrics and final state, through faults and the stop at v_L (inactive
+    steps), with t* off the dt grid (interpolated oldest sample) and t* shorter than a block."""
+    params = make_params(v0=7.0)                          # stops at v_L = 5 m/s within 1.2 s
+    scenario = make_scenario(
+        sensor=make_fault("oscillation", onset=0.1, magnitude=3.0, frequency=2.0,
+                          channel="sensor"),
+        actuator=make_fault("bias", onset=0.2, magnitude=-2.0, channel="actuator"))
+    ev = default_evaluation(window=window, thresholds=(0.5, 0.5), start=0.05)
+    config = LoopConfig(window_capacity=260, record_every=1)
+    n_steps = 1200
+    assert window_block(n_steps) == 60
+    g = gains()
+
+    def run(key, block):
+        loop = make_loop(params, g, scenario, ev, 1e-3, config)
+        spans = fault_spans(scenario, n_steps * loop.dt)
+        init = (initial_loop_state(params, g, loop.model, config.window_capacity),
+                accumulators_init())
+        body = make_body(loop, key, spans, record=True)
+        (final, acc), trace = scan_steps(body, init, jnp.arange(n_steps), loop, block)
+        return final, finalize(acc, final.x[0] > params.v_L, spans, loop.dt), trace
+
+    keys = jax.random.split(jax.random.PRNGKey(5), 2)
+    per_step = jax.jit(jax.vmap(lambda k: run(k, 1)))(keys)
+    blocked = jax.jit(jax.vmap(lambda k: run(k, 60)))(keys)
+    assert not bool(jnp.all(per_step[2].active))          # the stop happened in the horizon
+    assert float(jnp.max(per_step[2].J)) > 0
+    for a, b in zip(jax.tree_util.tree_leaves(per_step), jax.tree_util.tree_leaves(blocked)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -65,6 +65,30 @@ def test_theorem4_blocks_match_theta(models):
                                atol=1e-8)
 
 
+def test_theorem4_speed_eliminated_blocks_match_theta(models):
+    """(31)/(32) as solved (speed tracking error eliminated, e_x weight diag(y_v, P_d1)):
+    congruence + Schur complement give back the unreduced Theta_1, Theta_2 on random data."""
+    from synthesis.theorem4 import lmi1_reduced, lmi2_reduced, theta1_reduced, theta2_reduced
+
+    rng = np.random.default_rng(2)
+    d = thm4_data(models["paper"], 6, 1.0)
+    Pb, P2, P3 = _spd(rng, 3), _spd(rng, 6), np.array([[0.9]])
+    Kb, Gamma = rng.standard_normal((1, 3)), rng.standard_normal((6, 4))
+    g, t1, t2, e1, e2, y_v = 3.0, 40.0, 0.5, 7.0, 11.0, 2.5
+    P1 = np.linalg.inv(Pb)
+    L1 = lmi1_reduced(d, Pb, Kb, y_v, P3, g, t1, t2, e1)
+    A, B, C = L1[:-3, :-3], L1[:-3, -3:], L1[-3:, -3:]
+    U = np.eye(A.shape[0])
+    U[:3, :3], U[4:7, 4:7] = Pb, Pb                  # diag(Pb, diag(1, Pb), I, I)
+    theta1 = theta1_reduced(d, P1, Kb @ P1, y_v, P3, g, t1, t2, e1)
+    np.testing.assert_allclose(A - B @ np.linalg.solve(C, B.T), U.T @ theta1 @ U, atol=1e-8)
+    L2 = lmi2_reduced(d, P2, P2 @ Gamma, P3, Pb, y_v, g, t1, t2, e1, e2)
+    A, B, C = L2[:-3, :-3], L2[:-3, -3:], L2[-3:, -3:]
+    np.testing.assert_allclose(A - B @ np.linalg.solve(C, B.T),
+                               theta2_reduced(d, P2, Gamma, P3, P1, y_v, g, t1, t2, e1, e2),
+                               atol=1e-8)
+
+
 def test_fixed_mode_paper_only(models):
     M = models["paper"]
     sy = [thm1_system(M, q) for q in range(8)]
@@ -91,8 +115,8 @@ def test_observers_feasible_and_certified(models, factorization, solver):
     p = make_params()
     if factorization == "paper":
         assert np.isclose(slowest, -p.B_w / p.J_w, rtol=1e-6)   # the fixed mode
-    else:
-        assert slowest < -2.0                                   # ~9x faster than -0.25
+    else:                                                       # >= 10x the fixed mode
+        assert slowest <= -10.0 * p.B_w / p.J_w
 
 
 def test_eps_below_floor_is_refused(models):

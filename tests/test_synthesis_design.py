@@ -33,7 +33,8 @@ def test_theorem3_residual_and_spectra(factorization):
     M = scaled_model(PARAMS, factorization)
     K = design_controller(M, decay=20.0).K
     from synthesis.design import observer_region
-    result = solve_theorem3(M, K, 1.0, region=observer_region(M))
+    from synthesis.region import joint_region
+    result = solve_theorem3(M, K, 1.0, region=joint_region(M, observer_region(M)))
     cert = result.certificate
     assert cert.passed and cert.lmi_margin > 0 and cert.min_eig_P > 0
     slowest = max(v.slowest.real for v in cert.vertices)
@@ -43,8 +44,14 @@ def test_theorem3_residual_and_spectra(factorization):
         assert slowest < 0
 
 
-def test_default_gains_shapes_and_artifact_round_trip(tmp_path):
-    result = design_gains(PARAMS, "paper", design="theorem3")
+@pytest.fixture(scope="module")
+def paper_design():
+    """One certified paper-factorisation design shared by the artifact tests."""
+    return design_gains(PARAMS, "paper", design="theorem2")
+
+
+def test_default_gains_shapes_and_artifact_round_trip(tmp_path, paper_design):
+    result = paper_design
     path = tmp_path / "g.npz"
     meta = save_gains(path, result, PARAMS)
     loaded, meta2 = load_gains(path, params=PARAMS, factorization="paper")
@@ -59,9 +66,9 @@ def test_default_gains_shapes_and_artifact_round_trip(tmp_path):
         load_gains(path, params=make_params(m=6000.0))
 
 
-def test_tampered_gains_file_is_refused(tmp_path):
+def test_tampered_gains_file_is_refused(tmp_path, paper_design):
     path = tmp_path / "g.npz"
-    save_gains(path, design_gains(PARAMS, "paper", design="theorem2"), PARAMS)
+    save_gains(path, paper_design, PARAMS)
     with np.load(path, allow_pickle=False) as data:
         arrays = {k: np.asarray(data[k]) for k in data.files}
     arrays["K"] = arrays["K"] * 1.01
@@ -81,24 +88,65 @@ def test_infeasible_requests_fail_clearly_and_write_nothing(tmp_path, capsys):
 
 
 def test_synth_cli_writes_a_certified_artifact(tmp_path, capsys):
-    out = tmp_path / "g3.npz"
-    assert main(["synth", "--theorem", "3", "--out", str(out), "--json"]) == 0
+    out = tmp_path / "g1.npz"
+    assert main(["synth", "--theorem", "1", "--out", str(out), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["status"] == "certified" and out.exists()
     assert all(p["lmi_margin"] > 0 for p in report["parts"].values())
     _, meta = load_gains(out, params=PARAMS, factorization="paper")
-    assert meta["design"] == "theorem3"
+    assert meta["design"] == "theorem2"
 
 
 @pytest.mark.slow
-def test_theorem4_outcome_is_reported_with_the_grid():
-    """Theorem 4 (one-step) as far as this release gets: the measured outcome is explicit."""
+def test_theorem4_slip_is_solved_and_certified():
+    """One-step Theorem 4 (31)-(32), slip factorisation, one grid point: the independent
+    certificate (Theta_1, Theta_2 <= -margin, P > 0, Hurwitz, pole regions) passes."""
+    from synthesis.design import observer_region
+    from synthesis.region import joint_region
+    from synthesis.theorem4 import grid_outcome, solve_theorem4
+
     M = scaled_model(PARAMS, "slip")
-    from synthesis.theorem4 import solve_theorem4
-    grid = {"gamma": (10.0,), "theta1": (0.1,), "theta2": (1.0,)}
-    try:
-        result = solve_theorem4(M, 1.0, grid=grid)
-    except SynthesisError as err:
-        assert err.theorem == "Theorem 4" and "grid" in err.reason
-    else:
-        assert result.lmi_margin > 0
+    grid = {"gamma": (1.0,), "theta1": (1e3,), "theta2": (1.0,)}
+    result = solve_theorem4(M, 1.0, grid=grid)
+    assert grid_outcome(result.grid) == "solved" and result.lmi_margin > 0
+    np.testing.assert_array_equal(result.K[:, :, 0], 0.0)        # speed is not reachable
+    for q in range(8):
+        K_s = result.K[q] @ np.linalg.inv(M.scaling.Tx)
+        assert np.all(np.linalg.eigvals(M.A[q] + M.B @ K_s).real < 0)
+    assert all(np.all(lam.real < 0) for lam in result.spectra["observer"])
+    assert joint_region(M, observer_region(M)).decay < observer_region(M).decay
+
+
+def test_theorem4_conditions_hold_at_the_two_step_gains_paper():
+    """Paper factorisation: (40)-(41), hence (31)-(32), are feasible at the Theorem 3 gains
+    (theta_1 = 100), and the independent certificate passes there; at theta_1 = 30 the
+    solver certifies infeasibility."""
+    from synthesis.design import observer_region
+    from synthesis.region import joint_region
+    from synthesis.region import default_controller_region
+    from synthesis.scaling import scale_controller, scale_observer
+    from synthesis.lmi_blocks import thm4_data
+    from synthesis.theorem4 import TRACKED, certify_theorem4, solve_at_gains
+
+    M = scaled_model(PARAMS, "paper")
+    g = gains("paper", "theorem3")
+    K_s = scale_controller(M.scaling, np.asarray(g.K))
+    Gamma = np.concatenate(scale_observer(M.scaling, np.asarray(g.W2), np.asarray(g.V2)), axis=1)
+    data = [thm4_data(M, q, 1.0, TRACKED) for q in range(8)]
+    sol, info = solve_at_gains(data, K_s, Gamma, 1.0, 100.0, 1.0)
+    margin, _, failures = certify_theorem4(M, data, sol, 1.0, 100.0, 1.0,
+                                           default_controller_region(M.A),
+                                           joint_region(M, observer_region(M)))
+    assert not failures and margin > 0
+    assert solve_at_gains(data, K_s, Gamma, 1.0, 30.0, 1.0)[0] is None
+
+
+def test_theorem4_grid_outcome_classification():
+    from synthesis.theorem4 import AT_REFERENCE, grid_outcome
+
+    rows = [{"certified": False, "status": "infeasible"}] * 2
+    assert grid_outcome(rows) == "infeasible"
+    assert grid_outcome(rows + [{"certified": False, "status": "solver_error"}]) == "unsolved"
+    assert grid_outcome(rows + [{"certified": True, "status": "optimal_inaccurate"}]) == "solved"
+    at_ref = {"mode": AT_REFERENCE, "certified": True, "status": "optimal"}
+    assert grid_outcome(rows + [at_ref]) == "feasible_at_reference"

@@ -20,7 +20,7 @@ window_max = 0.6
 delay = 1.0
 [surrogate]
 temperature = 0.05
-hazard_time = 0.01
+max_temperature = 0.005
 [optimizer]
 iterations = 2
 learning_rate = 0.05
@@ -28,6 +28,15 @@ learning_rate = 0.05
 margin = 1.5
 window = 0.5
 calibration_runs = 2
+"""
+
+
+#: The false-alarm guard on the tiny run: 2 fault-free calibration runs of their own seed.
+GUARD = """
+[guard]
+fa_guard = 1.05
+runs = 2
+seed = 7
 """
 
 
@@ -42,6 +51,12 @@ def _run(tmp_path, text):
     (("[loss]", "[loss]\nfalse_alarms = 1.0"), "unknown key"),
     (("[initial]", "[initial]\nwindow_size = 0.3"), "unknown key"),
     (("iterations = 2", "iterations = 0"), "iterations"),
+    (("[initial]", "[lmi]\ntune = [\"eps\"]\n[initial]"), "scheme"),
+    (("[initial]", "[lmi]\ntune = [\"gamma\"]\n[initial]"), "unknown or repeated"),
+    (("[initial]", "[guard]\nfa_guard = 0.9\n[initial]"), "fa_guard must be >= 1"),
+    (("[initial]", "[guard]\nfa_guard = 1.05\nruns = 0\n[initial]"), "runs must be >= 1"),
+    (("[initial]", "[guard]\nruns = 64\n[initial]"), "needs fa_guard"),
+    (("[initial]", "[guard]\nfa_guard = 1.05\nseed = 1\n[initial]"), "must differ from"),
 ])
 def test_bad_config_is_refused_before_any_work(tmp_path, capsys, edit, message):
     assert _run(tmp_path, TINY.replace(*edit)) == 2
@@ -50,16 +65,22 @@ def test_bad_config_is_refused_before_any_work(tmp_path, capsys, edit, message):
 
 
 def test_tiny_tune_writes_its_files(tmp_path, capsys):
-    assert _run(tmp_path, TINY) == 0
+    assert _run(tmp_path, TINY + GUARD) == 0
     out = tmp_path / "out"
     for name in ("tuned.json", "heldout.json", "loss_history.png", "gains.npz"):
         assert (out / name).is_file(), name
     tuned = json.loads((out / "tuned.json").read_text())
     assert len(tuned["history"]) == 2 and len(tuned["thresholds"]) == 2
     assert tuned["certificate"]["passed"]
+    for row in tuned["history"]:          # the guard's floor, at each iterate's own t*
+        assert all(t >= f * (1 - 1e-12) for t, f in zip(row["thresholds"], row["floor"]))
+    assert tuned["floor"] == tuned["history"][tuned["selected_iteration"]]["floor"]
     held = json.loads((out / "heldout.json").read_text())
     for name in ("initial", "tuned"):
         for key in ("false_alarm", "missed", "delay", "isolation"):
             assert np.isfinite(held[name]["exact"][key])
+    assert tuned["history"][tuned["selected_iteration"]]["exact_loss"] == min(
+        h["exact_loss"] for h in tuned["history"])
     text = capsys.readouterr().out
     assert "false-alarm rate" in text and "iter   1" in text and "surrogate FA" in text
+    assert "exact objective" in text and "guard floor J1" in text

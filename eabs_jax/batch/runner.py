@@ -64,8 +64,12 @@ class ChunkRunner:
 
     Each device runs its share of the chunk as ``lax.map`` over *lanes* of ``lane_width``
     runs, each lane a ``vmap``: XLA's CPU code for a batched op depends on the batch width
-    (last-bit differences), so a fixed lane width makes every run's result independent of
-    the chunk size and of the number of devices (``shard_map`` over the ``runs`` axis).
+    (last-bit differences), so a fixed lane width makes every run's result bitwise independent
+    of the chunk size and, for meshes of >= 2 devices, of their number (``shard_map`` over the
+    ``runs`` axis: every device count compiles the same per-device SPMD program).  A 1-device
+    mesh is the exception: ``shard_map`` inlines its body and XLA skips the SPMD partitioner,
+    so the optimised program differs and float metrics can differ from a multi-device run in
+    the last bit (samples and decisions do not); see ``studies/montecarlo/README.md``.
 
     Args:
       space: the sampling space; base: base ``Params`` (fixed overrides);
@@ -77,7 +81,7 @@ class ChunkRunner:
 
     def __init__(self, space: SampleSpace, base: Params, gains: GainSet, config: LoopConfig,
                  dt: float, n_steps: int, chunk_size: int, mesh: Mesh | None = None,
-                 lane_width: int = 16, reference_bandwidth: float = 30.0):
+                 lane_width: int = 128, reference_bandwidth: float = 30.0):
         self.mesh = mesh if mesh is not None else local_mesh()
         if lane_width < 1:
             raise ValueError(f"lane_width must be >= 1, got {lane_width}")

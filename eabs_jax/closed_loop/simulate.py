@@ -17,7 +17,8 @@ from eabs_jax.closed_loop.config import LoopConfig, Scenario
 from eabs_jax.closed_loop.metrics import RunMetrics, accumulate, accumulators_init, finalize
 from eabs_jax.closed_loop.step import Loop, LoopState, StepSignals, loop_step, measure
 from eabs_jax.control import reference_filter_init
-from eabs_jax.evaluation import Evaluation, alarms, window_capacity, window_init
+from eabs_jax.evaluation import (BlockWindow, Evaluation, WindowState, alarms, window_capacity,
+                                 window_init, window_lag)
 from eabs_jax.faults import fault_span
 from eabs_jax.gains import GainSet
 from eabs_jax.integrate import check_step
@@ -76,6 +77,63 @@ def make_body(loop: Loop, key, spans, step=loop_step, record: bool = False):
     return body
 
 
+#: Longest block of steps between two reads/writes of the ring buffer (see scan_steps).
+MAX_WINDOW_BLOCK = 64
+
+
+def window_block(n_steps: int, max_block: int = MAX_WINDOW_BLOCK) -> int:
+    """Block length for :func:`scan_steps`: the largest divisor of ``n_steps`` up to
+    ``max_block`` (static, so the scan needs no remainder)."""
+    return max(d for d in range(1, min(n_steps, max_block) + 1) if n_steps % d == 0)
+
+
+def scan_steps(body, init, ks, loop: Loop, block: int, unroll: int = 1):
+    """``lax.scan(body, init, ks)`` with the ring window advanced in blocks of ``block`` steps.
+
+    XLA copies a loop-carried buffer that is read and updated in place in one iteration (the
+    whole ``(2, capacity)`` window, twice per step, measured in ``eabs bench``).  Here the
+    outer scan reads, per block, the buffer samples its steps need (``k - n`` and the slot of
+    ``k``), the inner scan runs ``body`` on a :class:`BlockWindow` (a ``(2, block)`` buffer),
+    and the block's samples are written back once.  Same values as the per-step scan, bit
+    for bit (``tests/test_closed_loop.py``).  ``body(carry, k)`` with ``carry = (LoopState,
+    accumulators)``; the stacked outputs are those of ``lax.scan`` over ``ks``.  ``unroll``
+    goes to the scan over steps.
+    """
+    n_steps = ks.shape[0]
+    window = init[0].window
+    if block <= 1 or not isinstance(window, WindowState) or loop.config.window != "ring":
+        return jax.lax.scan(body, init, ks, unroll=unroll)
+    if n_steps % block:
+        raise ValueError(f"{n_steps} steps are not a multiple of the block length {block}")
+    capacity = window.buffer.shape[1]
+    lag, _ = window_lag(loop.evaluation.window, loop.dt)
+    positions = jnp.arange(block)
+
+    def inner(carry, xs):
+        (state, acc), (k, i, oldest, previous) = carry, xs
+        win = state.window._replace(oldest=oldest, previous=previous, index=i)
+        return body((state._replace(window=win), acc), k)
+
+    def outer(carry, kb):
+        state, acc = carry
+        buffer = state.window.buffer
+        oldest = jnp.take(buffer, (kb - lag) % capacity, axis=1)   # (2, block)
+        previous = jnp.take(buffer, kb % capacity, axis=1)
+        # the block starts as the slots it overwrites, so a slot an inactive step does not
+        # write (or a step that masks the whole window, as loop_step_reference does) keeps
+        # its old sample, as in the per-step buffer
+        win = BlockWindow(previous, state.window.running, oldest[:, 0], previous[:, 0],
+                          jnp.asarray(0))
+        (state, acc), out = jax.lax.scan(inner, (state._replace(window=win), acc),
+                                         (kb, positions, oldest.T, previous.T), unroll=unroll)
+        buffer = buffer.at[:, kb % capacity].set(state.window.block)
+        return (state._replace(window=WindowState(buffer, state.window.running)), acc), out
+
+    carry, out = jax.lax.scan(outer, init, ks.reshape(-1, block))
+    out = jax.tree_util.tree_map(lambda a: a.reshape((n_steps,) + a.shape[2:]), out)
+    return carry, out
+
+
 @partial(jax.jit, static_argnames=("n_steps", "config"))
 def simulate_jit(params: Params, gains: GainSet, scenario: Scenario, key, evaluation: Evaluation,
                  dt, n_steps: int, config: LoopConfig) -> SimResult:
@@ -87,7 +145,8 @@ def simulate_jit(params: Params, gains: GainSet, scenario: Scenario, key, evalua
     if config.checkpoint:
         body = jax.checkpoint(body)
     init = (initial_loop_state(params, gains, model, config.window_capacity), accumulators_init())
-    (final, acc), trace = jax.lax.scan(body, init, jnp.arange(n_steps))
+    (final, acc), trace = scan_steps(body, init, jnp.arange(n_steps), loop,
+                                     window_block(n_steps))
     if trace is not None:
         trace = jax.tree_util.tree_map(lambda a: a[::config.record_every], trace)
     return SimResult(finalize(acc, final.x[0] > params.v_L, spans, loop.dt), trace, final)

@@ -1,19 +1,30 @@
 """Differentiable study loss over a batch of recorded runs (issue 6).
 
-Alarms are modelled as a point process with hazard ``h(t) = sigmoid(z(t)) / tau_h``,
-``z = (J - J_th) / (T J_th)`` (temperature ``T`` relative to the threshold), switched on from
-the evaluation start.  With survival ``S(t) = exp(-int h dt)`` over a region:
+Every detection term is a smoothed indicator of "J crossed its threshold in a region", built
+from the relative exceedance ``z(t) = (J(t) - J_th) / J_th`` (eq. (17) residual evaluation,
+alarm while ``J >= J_th``):
 
-* false alarm (fault-free part ``t < first onset``): ``1 - S(end)`` per channel;
-* isolation error (the *other* fault active, own fault absent): ``1 - S(end)``;
-* missed detection (own fault active): ``S(end)``;
-* detection delay: ``int S dt`` over the own-fault region (the expected first-alarm time,
-  capped at the region length).
+* a soft running maximum ``M(t) = tau log sum_{s <= t, s in region} exp(z(s)/tau)`` (cumulative
+  log-sum-exp, ``tau`` = ``max_temperature``; ``M`` over-estimates the true running maximum by
+  at most ``tau log(n)``);
+* the probability that the region has raised an alarm by ``t``: ``sigmoid(M(t) / T)``
+  (``T`` = ``temperature``, relative to the threshold).
 
-As ``T, tau_h -> 0`` these tend to the exact indicators of :func:`exact_terms` (alarm while
-``J >= J_th``, the first crossing time), which are always reported beside the surrogate.
-Plus fault-estimation error (relative squared error after ``SETTLE``), slip tracking
-(mean squared slip error after 1 s) and distance travelled (normalised by ``v0 * horizon``).
+Then, per run and channel (batch means as in :func:`exact_terms`):
+
+* false alarm (fault-free part ``t < first onset``): ``sigmoid(M(end)/T)``;
+* isolation error (the *other* fault active, own fault absent): ``sigmoid(M(end)/T)``;
+* missed detection (own fault active): ``sigmoid(-M(end)/T)``;
+* detection delay: ``dt sum_t sigmoid(-M(t)/T)`` over the own-fault region (the first
+  crossing time, capped at the region length).
+
+Unlike a hazard/survival model (``1 - exp(-int h dt)``, which accumulates small per-step
+probabilities over thousands of steps and saturates at 1 while the exact rate is far lower),
+each term depends on the peak of J in its region only, so it tracks the exact indicator and
+tends to it as ``T, tau -> 0`` (anneal ``T`` during the tuning: ``temperature_final``).  The
+exact indicators of :func:`exact_terms` are always reported beside the surrogate.  Plus
+fault-estimation error (relative squared error after ``SETTLE``), slip tracking (mean squared
+slip error after 1 s) and distance travelled (normalised by ``v0 * horizon``).
 """
 from __future__ import annotations
 
@@ -26,8 +37,22 @@ from eabs_jax.closed_loop.metrics import SETTLE, SLIP_FROM
 
 
 class SurrogateConfig(NamedTuple):
-    temperature: float = 0.05   # relative to the threshold
-    hazard_time: float = 0.01   # s
+    """Smoothing of the alarm indicators; ``temperature_final`` (None: no annealing) is the
+    temperature of the last tuning iteration (geometric schedule, see :func:`annealed`)."""
+
+    temperature: float = 0.05            # sigmoid width, relative to the threshold
+    max_temperature: float = 0.005       # soft running-max width, relative to the threshold
+    temperature_final: float | None = None
+
+
+def annealed(cfg: SurrogateConfig, iteration: int, iterations: int) -> SurrogateConfig:
+    """``cfg`` at ``iteration`` of ``iterations``: temperature geometric from ``temperature``
+    to ``temperature_final`` (``temperature_final`` itself is kept, it is not traced)."""
+    if cfg.temperature_final is None or iterations <= 1:
+        return cfg
+    frac = iteration / (iterations - 1)
+    return cfg._replace(temperature=cfg.temperature * (cfg.temperature_final / cfg.temperature)
+                        ** frac)
 
 
 class LossWeights(NamedTuple):
@@ -94,6 +119,16 @@ def _common_terms(trace, onsets, ends, dt, R, v0):
     return fs_err, fa_err, slip_term, dist
 
 
+#: z / tau of the samples outside a region: far below any sample inside, but finite (an
+#: all-masked prefix then gives a finite, very negative M with zero gradient, not a NaN).
+_OUTSIDE = -1e4
+
+
+def soft_running_max(z, mask, tau):
+    """``tau log sum_{s <= t, mask} exp(z/tau)`` along axis 1 (time): a smooth running max."""
+    return tau * jax.lax.cumlogsumexp(jnp.where(mask, z / tau, _OUTSIDE), axis=1)
+
+
 def surrogate_terms(trace, evaluation, onsets, ends, dt, R, v0,
                     cfg: SurrogateConfig = SurrogateConfig()) -> StudyTerms:
     """Smooth terms from a batch of traces (``record_every=1``; leading axis = runs).
@@ -102,22 +137,20 @@ def surrogate_terms(trace, evaluation, onsets, ends, dt, R, v0,
     """
     free, other, own = _regions(trace, onsets, ends, evaluation.start)
     th = evaluation.thresholds
-    z = (trace.J - th) / (cfg.temperature * th)
-    h = jax.nn.sigmoid(z) / cfg.hazard_time                  # (N, T, 2)
-
-    def fired(mask):                                       # 1 - S(end) per run/channel
-        return 1.0 - jnp.exp(-dt * jnp.sum(jnp.where(mask, h, 0.0), axis=1))
+    z = (trace.J - th) / th                                   # (N, T, 2)
+    fired_by = lambda mask: jax.nn.sigmoid(
+        soft_running_max(z, mask, cfg.max_temperature) / cfg.temperature)
 
     present = jnp.isfinite(onsets)                          # (N, 2)
     other_present = present[:, ::-1] & ~present
     has_free = jnp.any(free, axis=1)
-    fa = jnp.sum(jnp.where(has_free, fired(free), 0.0)) / jnp.maximum(jnp.sum(has_free), 1)
-    iso = jnp.sum(jnp.where(other_present, fired(other), 0.0)) / jnp.maximum(
+    fa = jnp.sum(jnp.where(has_free, fired_by(free)[:, -1], 0.0)) / jnp.maximum(
+        jnp.sum(has_free), 1)
+    iso = jnp.sum(jnp.where(other_present, fired_by(other)[:, -1], 0.0)) / jnp.maximum(
         jnp.sum(other_present), 1)
-    cum = jnp.cumsum(jnp.where(own, h, 0.0), axis=1) * dt
-    surv = jnp.exp(-cum)
-    missed_c = surv[:, -1, :]
-    delay_c = dt * jnp.sum(jnp.where(own, surv, 0.0), axis=1)
+    not_yet = 1.0 - fired_by(own)                           # (N, T, 2)
+    missed_c = not_yet[:, -1, :]
+    delay_c = dt * jnp.sum(jnp.where(own, not_yet, 0.0), axis=1)
     n_present = jnp.maximum(jnp.sum(present), 1)
     missed = jnp.sum(jnp.where(present, missed_c, 0.0)) / n_present
     delay = jnp.sum(jnp.where(present, delay_c, 0.0)) / n_present

@@ -1,24 +1,29 @@
 """Certificate robustness in batch: the *fixed* synthesised P, eps and gains checked against
-vertex matrices recomputed for perturbed parameters (jitted, vmapped ``eigvalsh``).
+vertex matrices recomputed for perturbed parameters (jitted, vmapped, chunked).
 
-The vertex data are rebuilt in JAX from ``eabs_jax.ts.ts_model`` for each parameter sample
-and put in the solver's scaled coordinates (``synthesis.scaling``: ``A_s = Tx A Tx^-1``,
-``E_s = Tx E Sw``, ``D_s = Ty D Sw``, fixed S, Q); the LMIs are the *unreduced* bounded-real
-inequalities the numpy certificate (``synthesis.certificate``) checks:
+Which LMIs: the unreduced bounded-real inequalities the numpy certificates check
+(``synthesis.certificate``), for Theorem 1 (16)/(18), Theorem 2 (24)/(25) and Theorem 3
+(29)/(30) (the observer designed with the controller K fixed: its error system contains the
+closed loop ``A_q + B K_q`` and so depends on mass and runway through ``A_q``), optionally the
+pole-region disk ``[[-r P, P X], [X'P, -r P]]`` on the observer block, and the controller's
+Lyapunov LMI of Theorem 3 step 1, ``He((A_q + B K_q) Y) < 0``.
 
-* Theorem 1 (16)/(18): ``X = S Abar_q - W_q Cbar``, ``Z = E0 - W_q Dbar``,
-  ``L = [[P X + X'P + Cbar'Cbar, P Z + Cbar'Dbar], [*, -eps I + Dbar'Dbar]]``;
-* Theorem 2 (24)/(25): the same on ``Atilde_q``, ``Etilde``, ``Ctilde``, ``Dtilde`` with
-  ``Gamma_q = [W_q; V_q]``;
-* optionally the pole-region disk ``[[-r P, P X], [X'P, -r P]]``.
+How the vertex data are recomputed without a second copy of the theorems' block algebra:
+every error system ``(A0, E0, Cm, Dm, Cz, Dz)`` of ``synthesis.lmi_blocks`` is *affine* in the
+scaled model data ``theta = (A_q, B, E, D)`` (S, Q, C, G, H, K, R fixed).  So the numpy
+builders (``thm1_system``, ``thm2_system``, ``thm3_systems``, with the fixed-mode projection
+``synthesis.lmi_blocks.project``) are evaluated once at the nominal model and once per unit
+perturbation of each entry of theta: ``system(theta) = base + slope (theta - theta0)``, exact
+for an affine map.  Per parameter sample only ``theta(p)`` is computed in JAX
+(``eabs_jax.ts.ts_model``, scaled as ``synthesis.scaling``), restricted to the entries that the
+sampled parameters actually move.
 
-When synthesis projected the fixed (unobservable, gain-independent) mode out, the LMIs are
-posed on ``range(R)`` exactly as ``synthesis.lmi_blocks.project``: ``R'A0 R``, ``R'E0``,
-``Cm R``, gains ``R' Gamma`` (the fixed direction ``[-G; 1]`` is structural, so the same ``R``
-serves every parameter sample).
-
-``L <= -margin`` with ``P > 0`` implies every vertex error matrix is Hurwitz (its top-left
-block is ``He(P X) + Cz'Cz < 0``), so the largest eigenvalue alone is the verdict.
+Verdict and speed: ``L <= -margin I`` iff ``-L - margin I`` has a Cholesky factor, so the
+verdict is one small Cholesky per vertex LMI (NaN = fails); the largest eigenvalue
+(``eigvalsh``, ~10x dearer) is computed only when asked for.  ``L <= -margin`` with ``P > 0``
+implies every vertex error matrix is Hurwitz (its top-left block is ``He(P X) + Cz'Cz < 0``).
+The batch is one compiled function applied to fixed-size chunks (compiled once, ahead of
+time), so a 1e5-sample check is a few dispatches, not thousands.
 
 Parameter samples are dicts ``name -> (N,)`` over ``Params`` fields and ``nominal.B/C/D/E``
 (the reported curve sets the premise box: ``mu in [mu_L, D]`` in the paper factorisation; a
@@ -26,8 +31,9 @@ runway with higher peak friction than the box is modelled by a larger D).
 """
 from __future__ import annotations
 
+import dataclasses
 import time
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -36,112 +42,196 @@ import numpy as np
 from eabs_jax.params import Params
 from eabs_jax.ts import disturbance_matrices, input_matrix, ts_model
 
-THEOREMS = ("theorem1", "theorem2")
+THETA_FIELDS = ("A", "B", "E", "D")
 
 
 class LMIData(NamedTuple):
-    """One certified observer: Lyapunov matrix and eps (scaled coordinates), scaled gains."""
+    """One certified LMI family: fixed Lyapunov matrix, eps and gains, and its vertex systems
+    as an affine function of theta (built by :func:`observer_lmi` / :func:`controller_lmi`)."""
 
-    theorem: str            # "theorem1" | "theorem2" (static)
-    P: np.ndarray           # (n, n)
+    name: str               # "theorem1" | "theorem2" | "theorem3" | "controller"
+    P: np.ndarray           # Lyapunov matrix on the LMI's coordinates (Y for the controller)
     eps: float
-    Gamma: np.ndarray       # (8, n, n_y) scaled gains ([W; V] for Theorem 2)
-    rho: float              # f_a self-term (Theorem 2)
+    Gamma: np.ndarray       # (8, n, n_y) gains on the LMI's coordinates (K_s for the controller)
     radius: float | None    # pole-region disk radius (None: not checked)
-    R: np.ndarray | None = None  # basis the LMIs are posed on (fixed modes projected out)
+    n_top: int              # leading coordinates outside the observer block (Theorem 3)
+    base: tuple             # (A0, E0, Cm, Dm, Cz, Dz), each (8, r, c), at theta0
+    slope: tuple            # the same, each (8, r, c, n_theta): d system / d theta
 
 
 class Scaling(NamedTuple):
     Tx: np.ndarray
     Ty: np.ndarray
     Sw: np.ndarray
-    S: np.ndarray           # scaled S, Q (fixed: they depend on C, G only)
-    Q: np.ndarray
 
 
 def scaling_of(M) -> Scaling:
     """From a ``synthesis.scaling.ScaledModel``."""
     sc = M.scaling
-    return Scaling(np.asarray(sc.Tx), np.asarray(sc.Ty), np.asarray(sc.Sw), np.asarray(M.S),
-                   np.asarray(M.Q))
+    return Scaling(np.asarray(sc.Tx), np.asarray(sc.Ty), np.asarray(sc.Sw))
 
 
-def lmi_data_from_observer(M, result, theorem: str, rho: float = 1.0,
-                           check_region: bool = True) -> LMIData:
-    """From ``synthesis.theorem1/2.ObserverResult`` (SI gains are rescaled here)."""
+def theta_of_model(M) -> np.ndarray:
+    """Flattened scaled ``(A (8,n,n), B, E, D)`` of a ``ScaledModel``."""
+    return np.concatenate([np.asarray(getattr(M, f), float).ravel() for f in THETA_FIELDS])
+
+
+def model_at(M, theta: np.ndarray):
+    """``M`` with its ``A, B, E, D`` replaced by the flattened ``theta``."""
+    fields, start = {}, 0
+    for f in THETA_FIELDS:
+        shape = np.shape(getattr(M, f))
+        size = int(np.prod(shape))
+        fields[f] = theta[start:start + size].reshape(shape)
+        start += size
+    return dataclasses.replace(M, **fields)
+
+
+def affine_systems(M, build: Callable) -> tuple[tuple, tuple]:
+    """``base`` and ``slope`` of ``build(M) -> list of 8 ErrorSystem`` w.r.t. theta (numpy,
+    one build per theta entry; exact because every builder is affine in A, B, E, D)."""
+    theta0 = theta_of_model(M)
+    stack = lambda systems: [np.stack([np.asarray(s[i], float) for s in systems])
+                             for i in range(6)]
+    base = stack(build(M))
+    cols = [[] for _ in range(6)]
+    for k in range(theta0.size):
+        theta = theta0.copy()
+        theta[k] += 1.0
+        for i, m in enumerate(stack(build(model_at(M, theta)))):
+            cols[i].append(m - base[i])
+    slope = [np.stack(c, axis=-1) for c in cols]
+    return tuple(base), tuple(slope)
+
+
+def observer_lmi(M, result, theorem: str, rho: float = 1.0, K_si=None,
+                 check_region: bool = True) -> LMIData:
+    """From ``synthesis.theorem1/2/3.ObserverResult`` (SI gains are rescaled here); Theorem 3
+    also needs the controller ``K_si`` it was designed with."""
+    from synthesis.lmi_blocks import project, thm1_system, thm2_system
     from synthesis.scaling import scale_observer
 
+    R = getattr(result, "R", None)
+    n_top = 0
     if theorem == "theorem1":
         Gamma = scale_observer(M.scaling, result.W)
+        build = lambda m: [thm1_system(m, q) for q in range(m.n_rules)]
+    elif theorem == "theorem2":
+        Gamma = np.concatenate(scale_observer(M.scaling, result.W, result.V), axis=1)
+        build = lambda m: [thm2_system(m, q, rho) for q in range(m.n_rules)]
+    elif theorem == "theorem3":
+        from synthesis.theorem3 import thm3_systems
+
+        if K_si is None:
+            raise ValueError("theorem3: the controller gains K_si it was designed with are needed")
+        Gamma = np.concatenate(scale_observer(M.scaling, result.W, result.V), axis=1)
+        n_top = M.A.shape[1] - 1        # speed-reduced tracking error (synthesis.theorem3)
+        Gamma = np.concatenate([np.zeros((Gamma.shape[0], n_top, Gamma.shape[2])), Gamma], 1)
+        build = lambda m: thm3_systems(m, K_si, rho)
     else:
-        W_s, V_s = scale_observer(M.scaling, result.W, result.V)
-        Gamma = np.concatenate([W_s, V_s], axis=1)
+        raise ValueError(f"unknown theorem {theorem!r}; choose theorem1, theorem2, theorem3")
+    if R is not None:   # synthesis.lmi_blocks.project: the observable part range(R)
+        R = np.asarray(R)
+        unprojected = build
+        build = lambda m: [project(s, R) for s in unprojected(m)]
+        Gamma = np.einsum("ji,qjk->qik", R, Gamma)
+    base, slope = affine_systems(M, build)
     radius = getattr(result.region, "radius", None) if check_region else None
-    R = getattr(result, "R", None)
-    return LMIData(theorem, np.asarray(result.P), float(result.eps), np.asarray(Gamma),
-                   float(rho), radius, None if R is None else np.asarray(R))
+    return LMIData(theorem, np.asarray(result.P, float), float(result.eps), np.asarray(Gamma),
+                   radius, n_top, base, slope)
 
 
-def scaled_vertices(p: Params, sc: Scaling, factorization: str):
-    """Scaled ``A (8,n,n), B, E, D, C, G, H`` of the T-S model at parameters ``p`` (JAX)."""
+def controller_lmi(M, controller) -> LMIData:
+    """Theorem 3 step 1 (``synthesis.controller.ControllerResult``): ``He((A_q + B K_q) Y)``
+    with the fixed ``Y`` and scaled ``K_q``; its 'system' is ``(A_q, B)`` itself."""
+    from synthesis.scaling import scale_controller
+
+    def build(m):
+        return [(m.A[q], m.B, np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)),
+                 np.zeros((1, 1))) for q in range(m.n_rules)]
+
+    base, slope = affine_systems(M, build)
+    return LMIData("controller", np.asarray(controller.Y, float), 0.0,
+                   scale_controller(M.scaling, controller.K), None, 0, base, slope)
+
+
+# --------------------------------------------------------------------------- JAX part
+def _mm(a, b):
+    return jnp.matmul(a, b)
+
+
+def _T(a):
+    return jnp.swapaxes(a, -1, -2)
+
+
+def scaled_theta(p: Params, sc: Scaling, factorization: str):
+    """Flattened scaled ``(A_q, B, E, D)`` at parameters ``p`` (as ``synthesis.scaling``)."""
     A = ts_model(p, factorization).A
-    iTx = jnp.linalg.inv(sc.Tx)
+    Tx, iTx = jnp.asarray(sc.Tx), jnp.asarray(np.linalg.inv(sc.Tx))
     E, D = disturbance_matrices(p)
-    A_s = jnp.einsum("ij,qjk,kl->qil", sc.Tx, A, iTx)
-    C = jnp.asarray(sc.Ty) @ jnp.eye(4) @ iTx
-    G = jnp.asarray(sc.Ty) @ jnp.zeros((4, 1)).at[1, 0].set(1.0)
-    return A_s, sc.Tx @ input_matrix(p), sc.Tx @ E @ sc.Sw, sc.Ty @ D @ sc.Sw, C, G, jnp.ones((1, 1))
+    A_s = _mm(_mm(Tx, A), iTx)
+    parts = (A_s, _mm(Tx, input_matrix(p)), _mm(_mm(Tx, E), jnp.asarray(sc.Sw)),
+             _mm(_mm(jnp.asarray(sc.Ty), D), jnp.asarray(sc.Sw)))
+    return jnp.concatenate([x.ravel() for x in parts])
+
+
+def _systems_at(d: LMIData, delta, active):
+    """Vertex systems at ``theta0 + delta`` (``delta`` on the ``active`` entries only)."""
+    return [jnp.asarray(b) + jnp.sum(jnp.asarray(s[..., active]) * delta, axis=-1)
+            for b, s in zip(d.base, d.slope)]
 
 
 def _brl(P, X, Z, Cz, Dz, eps):
-    top = jnp.hstack([P @ X + X.T @ P + Cz.T @ Cz, P @ Z + Cz.T @ Dz])
-    bot = jnp.hstack([(P @ Z + Cz.T @ Dz).T, -eps * jnp.eye(Z.shape[1]) + Dz.T @ Dz])
-    L = jnp.vstack([top, bot])
-    return 0.5 * (L + L.T)
+    """Unreduced bounded-real LMI (Lambda of (21)): ``[[He(P X) + Cz'Cz, P Z + Cz'Dz],
+    [*, -eps I + Dz'Dz]]`` (``synthesis.lmi_blocks.brl_unreduced``), batched over vertices."""
+    PX, CzDz = _mm(P, X), _mm(_T(Cz), Dz)
+    top = jnp.concatenate([PX + _T(PX) + _mm(_T(Cz), Cz), _mm(P, Z) + CzDz], axis=-1)
+    n_w = Z.shape[-1]
+    bot = jnp.concatenate([_T(_mm(P, Z) + CzDz), -eps * jnp.eye(n_w) + _mm(_T(Dz), Dz)],
+                          axis=-1)
+    L = jnp.concatenate([top, bot], axis=-2)
+    return 0.5 * (L + _T(L))
 
 
-def _lmis_at_vertex(d: LMIData, A_q, B, E, D, C, G, H, S, Q):
-    n_x, n_fs, n_fa = 4, 1, 1
-    n_xb, n_y, n_w = n_x + n_fs, C.shape[0], E.shape[1]
-    Cbar = jnp.hstack([C, G])
-    Abar = jnp.hstack([A_q, jnp.zeros((n_x, n_fs))])
-    SBH = S @ B @ H
-    if d.theorem == "theorem1":
-        A0 = S @ Abar
-        E0 = jnp.hstack([S @ E, -Q @ D, S, SBH])
-        Cm = Cbar
-        Dm = jnp.hstack([D, jnp.zeros((n_y, n_w + n_x + n_fa))])
-    else:
-        A0 = jnp.block([[S @ Abar, SBH], [jnp.zeros((n_fa, n_xb)), d.rho * jnp.eye(n_fa)]])
-        Cm = jnp.hstack([Cbar, jnp.zeros((n_y, n_fa))])
-        top = jnp.hstack([S @ E, -Q @ D, S, jnp.zeros((n_xb, n_fa)), jnp.zeros((n_xb, n_fa))])
-        bot = jnp.hstack([jnp.zeros((n_fa, n_w)), jnp.zeros((n_fa, n_w)), jnp.zeros((n_fa, n_x)),
-                          -d.rho * jnp.eye(n_fa), jnp.eye(n_fa)])
-        E0 = jnp.vstack([top, bot])
-        Dm = jnp.hstack([D, jnp.zeros((n_y, E0.shape[1] - n_w))])
-    return A0, E0, Cm, Dm
+def vertex_lmis(d: LMIData, delta, active) -> list:
+    """The (8, k, k) vertex LMI matrices of ``d`` at ``theta0 + delta`` (must be < 0)."""
+    A0, E0, Cm, Dm, Cz, Dz = _systems_at(d, delta, active)
+    P, Gamma = jnp.asarray(d.P), jnp.asarray(d.Gamma)
+    if d.name == "controller":   # He((A_q + B K_q) Y), A0 = A_q, E0 = B
+        XY = _mm(A0 + _mm(E0, Gamma), P)
+        return [XY + _T(XY)]
+    X = A0 - _mm(Gamma, Cm)
+    Z = E0 - _mm(Gamma, Dm)
+    out = [_brl(P, X, Z, Cz, Dz, d.eps)]
+    if d.radius is not None:     # pole disk on the observer block
+        n = d.n_top
+        Po = P[n:, n:]
+        PX = _mm(Po, X[:, n:, n:])
+        disk = jnp.concatenate([jnp.concatenate([-d.radius * jnp.broadcast_to(Po, PX.shape), PX],
+                                                -1),
+                                jnp.concatenate([_T(PX), -d.radius * jnp.broadcast_to(
+                                    Po, PX.shape)], -1)], -2)
+        out.append(0.5 * (disk + _T(disk)))
+    return out
 
 
-def vertex_max_eigs(d: LMIData, p: Params, sc: Scaling, factorization: str):
-    """(8, n_blocks) largest eigenvalue of each vertex LMI (BRL, and disk if ``radius``)."""
-    A_s, B, E, D, C, G, H = scaled_vertices(p, sc, factorization)
-    S, Q, P = jnp.asarray(sc.S), jnp.asarray(sc.Q), jnp.asarray(d.P)
+def lmi_holds(L, margin: float):
+    """``L <= -margin I`` for every matrix of the batch ``L`` (Cholesky of ``-L - margin I``)."""
+    c = jnp.linalg.cholesky(-L - margin * jnp.eye(L.shape[-1]))
+    return jnp.all(jnp.isfinite(c), axis=(-2, -1))
 
-    def one(A_q, Gamma_q):
-        A0, E0, Cm, Dm = _lmis_at_vertex(d, A_q, B, E, D, C, G, H, S, Q)
-        if d.R is not None:  # synthesis.lmi_blocks.project: the observable part range(R)
-            R = jnp.asarray(d.R)
-            A0, E0, Cm, Gamma_q = R.T @ A0 @ R, R.T @ E0, Cm @ R, R.T @ Gamma_q
-        X = A0 - Gamma_q @ Cm
-        Z = E0 - Gamma_q @ Dm
-        blocks = [jnp.linalg.eigvalsh(_brl(P, X, Z, Cm, Dm, d.eps))[-1]]
-        if d.radius is not None:
-            PX = P @ X
-            disk = jnp.block([[-d.radius * P, PX], [PX.T, -d.radius * P]])
-            blocks.append(jnp.linalg.eigvalsh(0.5 * (disk + disk.T))[-1])
-        return jnp.stack(blocks)
 
-    return jax.vmap(one)(A_s, jnp.asarray(d.Gamma))
+def lmi_max_eig(L):
+    return jnp.linalg.eigvalsh(L)[..., -1]
+
+
+def vertex_max_eigs(d: LMIData, p: Params, sc: Scaling, factorization: str, theta0):
+    """(8, n_blocks) largest eigenvalue of each vertex LMI of ``d`` at parameters ``p``
+    (``theta0``: ``theta_of_model`` of the synthesis model)."""
+    theta = scaled_theta(p, sc, factorization)
+    active = np.arange(theta.shape[0])
+    return jnp.stack([lmi_max_eig(L) for L in vertex_lmis(d, theta - jnp.asarray(theta0),
+                                                         active)], axis=1)
 
 
 PARAM_FIELDS = tuple(Params._fields)
@@ -161,52 +251,95 @@ def perturbed(base: Params, values: dict) -> Params:
 
 
 class BatchCertificate(NamedTuple):
-    max_eig: np.ndarray       # (N,) largest eigenvalue over vertices, blocks and LMIs
-    per_lmi: np.ndarray       # (N, n_lmis) largest over vertices and blocks
-    holds: np.ndarray         # (N,) max_eig <= -margin
+    holds: np.ndarray         # (N,) every LMI of every vertex <= -margin
+    per_lmi: np.ndarray       # (N, n_lmis) bool: that LMI family holds at every vertex
+    max_eig: np.ndarray | None  # (N, n_lmis) largest eigenvalue (None unless asked for)
     seconds: float            # wall time of the batched evaluation (compilation excluded)
     compile_seconds: float
+    names: tuple
 
 
-def make_checker(lmis: list[LMIData], base: Params, sc: Scaling, factorization: str):
-    """Jitted ``values dict of (N,) -> (N, n_lmis)`` largest eigenvalues."""
+class Checker(NamedTuple):
+    theta0: np.ndarray
+    active: np.ndarray       # theta entries the samples move
+    fn: Callable             # jitted values -> (holds (N, n_lmis), max_eig or None)
+
+
+def make_checker(lmis: list[LMIData], base: Params, sc: Scaling, factorization: str,
+                 theta0: np.ndarray, active: np.ndarray, margin: float,
+                 eigenvalues: bool) -> Checker:
+    """Jitted ``values dict of (n,) -> holds (n, n_lmis)`` (and largest eigenvalues)."""
+    active = np.asarray(active)
+
     def one(values):
-        p = perturbed(base, values)
-        return jnp.stack([jnp.max(vertex_max_eigs(d, p, sc, factorization)) for d in lmis])
-    return jax.jit(jax.vmap(one))
+        delta = scaled_theta(perturbed(base, values), sc, factorization)[active] - theta0[active]
+        holds, eigs = [], []
+        for d in lmis:
+            Ls = vertex_lmis(d, delta, active)
+            holds.append(jnp.all(jnp.stack([lmi_holds(L, margin) for L in Ls])))
+            if eigenvalues:
+                eigs.append(jnp.max(jnp.stack([lmi_max_eig(L) for L in Ls])))
+        return jnp.stack(holds), (jnp.stack(eigs) if eigenvalues else None)
+
+    return Checker(theta0, active, jax.jit(jax.vmap(one)))
+
+
+def moved_entries(base: Params, sc: Scaling, factorization: str, values: dict,
+                  theta0: np.ndarray, probe: int = 64) -> np.ndarray:
+    """Indices of theta that the sampled parameters move (probed on up to ``probe`` samples
+    and the per-parameter extremes of the batch, so a parameter's effect is never missed)."""
+    n = len(next(iter(values.values())))
+    idx = np.unique(np.r_[np.arange(min(n, probe)),
+                          [f(v) for v in values.values() for f in (np.argmin, np.argmax)]])
+    probe_vals = {k: jnp.asarray(v[idx]) for k, v in values.items()}
+    thetas = np.asarray(jax.jit(jax.vmap(lambda v: scaled_theta(perturbed(base, v), sc,
+                                                               factorization)))(probe_vals))
+    return np.where(np.any(np.abs(thetas - theta0) > 0, axis=0))[0]
 
 
 def batch_certificate(lmis: list[LMIData], base: Params, sc: Scaling, factorization: str,
-                      values: dict, margin: float = 1e-7, chunk: int = 20000) -> BatchCertificate:
-    """Check every vertex LMI of ``lmis`` for every sample of ``values`` (name -> (N,))."""
-    values = {k: np.asarray(v, float) for k, v in values.items()}
+                      values: dict, theta0: np.ndarray, margin: float = 1e-7,
+                      chunk: int = 2048, eigenvalues: bool = False) -> BatchCertificate:
+    """Check every vertex LMI of ``lmis`` for every sample of ``values`` (name -> (N,)).
+
+    ``theta0``: ``theta_of_model`` of the synthesis model (the point the affine systems are
+    expanded around).  One compilation (chunks are padded to ``chunk``)."""
+    values = {k: np.atleast_1d(np.asarray(v, float)) for k, v in values.items()}
     n = len(next(iter(values.values())))
-    fn = make_checker(lmis, base, sc, factorization)
+    if not values or any(len(v) != n for v in values.values()):
+        raise ValueError("values: give every parameter the same number of samples")
+    perturbed(base, {k: v[0] for k, v in values.items()})   # unknown names fail here
+    theta0 = np.asarray(theta0, float)
+    active = moved_entries(base, sc, factorization, values, theta0)
+    checker = make_checker(lmis, base, sc, factorization, theta0, active, margin, eigenvalues)
     chunk = min(chunk, n)
+    pad = lambda v, m: np.concatenate([v, np.repeat(v[-1:], chunk - m)]) if m < chunk else v
     t0 = time.perf_counter()
-    first = {k: jnp.asarray(v[:chunk]) for k, v in values.items()}
-    jax.block_until_ready(fn(first))
+    compiled = checker.fn.lower({k: jnp.asarray(v[:chunk]) for k, v in values.items()}).compile()
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    parts = []
+    holds, eigs = [], []
     for start in range(0, n, chunk):
         part = {k: v[start:start + chunk] for k, v in values.items()}
         m = len(next(iter(part.values())))
-        if m < chunk:  # pad to the compiled size
-            part = {k: np.concatenate([v, np.repeat(v[-1:], chunk - m)]) for k, v in part.items()}
-        parts.append(np.asarray(fn({k: jnp.asarray(v) for k, v in part.items()}))[:m])
-    per = np.concatenate(parts)
+        h, e = compiled({k: jnp.asarray(pad(v, m)) for k, v in part.items()})
+        holds.append(np.asarray(h)[:m])
+        if eigenvalues:
+            eigs.append(np.asarray(e)[:m])
+    per = np.concatenate(holds)
     seconds = time.perf_counter() - t0
-    worst = per.max(axis=1)
-    return BatchCertificate(worst, per, worst <= -margin, seconds, compile_s)
+    return BatchCertificate(per.all(axis=1), per, np.concatenate(eigs) if eigenvalues else None,
+                            seconds, compile_s, tuple(d.name for d in lmis))
 
 
-def boundary_1d(lmis, base, sc, factorization, name: str, grid, margin: float = 1e-7) -> dict:
-    """Sweep one parameter (others nominal): largest eigenvalue and the first crossings of
-    ``-margin`` on either side of the nominal value (linear interpolation)."""
+def boundary_1d(lmis, base, sc, factorization, theta0, name: str, grid,
+                margin: float = 1e-7) -> dict:
+    """Sweep one parameter (others nominal): largest eigenvalue per LMI family and the first
+    crossings of ``-margin`` on either side of the nominal value (linear interpolation)."""
     grid = np.asarray(grid, float)
-    fn = make_checker(lmis, base, sc, factorization)
-    worst = np.asarray(fn({name: jnp.asarray(grid)})).max(axis=1)
+    bc = batch_certificate(lmis, base, sc, factorization, {name: grid}, theta0, margin,
+                           eigenvalues=True)
+    worst = bc.max_eig.max(axis=1)
     nominal = float(np.asarray(perturbed_value(base, name)))
     ok = worst <= -margin
     crossings = []
@@ -217,7 +350,8 @@ def boundary_1d(lmis, base, sc, factorization, name: str, grid, margin: float = 
     below = [c for c in crossings if c < nominal]
     above = [c for c in crossings if c > nominal]
     return {"parameter": name, "nominal": nominal, "grid": grid.tolist(),
-            "max_eig": worst.tolist(), "holds": ok.tolist(),
+            "max_eig": worst.tolist(), "per_lmi": dict(zip(bc.names, bc.max_eig.T.tolist())),
+            "holds": ok.tolist(),
             "lower_boundary": max(below) if below else None,
             "upper_boundary": min(above) if above else None}
 

@@ -24,7 +24,7 @@ from eabs_jax.closed_loop.simulate import simulate_jit
 from eabs_jax.evaluation import Evaluation
 from eabs_jax.gains import GainSet
 from eabs_jax.params import Params
-from eabs_jax.verify.requirements import Bounds, Margins, fault_free_twin, requirement_margins
+from eabs_jax.verify.requirements import Bounds, Margins, fault_free_twin, requirement_margins_jit
 
 
 class RunOutcome(NamedTuple):
@@ -45,10 +45,11 @@ def run_outcome(params: Params, gains: GainSet, scenario: Scenario, key, evaluat
     if need_twin:
         twin = simulate_jit(params, gains, fault_free_twin(scenario), key, evaluation, dt,
                             n_steps, config._replace(record_every=0)).metrics
-    margins = requirement_margins(params, scenario, evaluation,
-                                  None if main is None else main.trace,
-                                  None if main is None else main.metrics, twin, bounds, dt,
-                                  config.factorization, detection, smooth)
+    margins = requirement_margins_jit(params, scenario, evaluation,
+                                      None if main is None else main.trace,
+                                      None if main is None else main.metrics, twin, bounds, dt,
+                                      factorization=config.factorization, detection=detection,
+                                      smooth=smooth)
     nan_metrics = lambda m: jax.tree_util.tree_map(lambda a: jnp.full_like(a, jnp.nan)
                                                    if jnp.issubdtype(a.dtype, jnp.floating)
                                                    else a, m)

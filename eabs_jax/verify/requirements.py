@@ -177,3 +177,9 @@ def requirement_margins(params: Params, scenario: Scenario, evaluation: Evaluati
     margin = jnp.stack([jnp.asarray(m, float) for m in out])
     applicable = jnp.stack(app)
     return Margins(jnp.where(applicable, margin, jnp.nan), applicable)
+
+
+#: :func:`requirement_margins` compiled once per (factorisation, mode): called eagerly (the
+#: engine's un-vmapped runs, counterexample replay) it would otherwise dispatch ~170 small ops.
+requirement_margins_jit = jax.jit(requirement_margins,
+                                  static_argnames=("factorization", "detection", "smooth"))

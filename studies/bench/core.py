@@ -21,15 +21,18 @@ from pathlib import Path
 
 import numpy as np
 
-QUICK = dict(steps=300, batches=[1, 256], numpy_steps=30, numpy_batches=[1, 256],
+QUICK = dict(steps=300, batches=[256], numpy_steps=30, numpy_batches=[256],
              scipy_runs=2, scipy_steps=20, diffrax_batches=[256], grad_batch=8, grad_steps=100,
-             devices=[1, 2], device_batch=256, device_steps=100, repeats=3, matmul_n=1024,
-             landing_steps=2000, unrolls=[1], latency_calls=200, gains="design")
-FULL = dict(steps=2000, batches=[1, 16, 256, 4096], numpy_steps=50,
+             grad_memory_batch=64, grad_memory_steps=2000, devices=[1, 2], device_batch=256,
+             device_steps=100, repeats=3, matmul_n=1024, landing_steps=2000, unrolls=[1],
+             lane=None, lanes_batch=256, lanes=[64], latency_calls=200, gains="design")
+FULL = dict(steps=1000, batches=[1, 16, 256, 4096], numpy_steps=50,
             numpy_batches=[1, 16, 256, 4096], scipy_runs=3, scipy_steps=200,
-            diffrax_batches=[1, 256, 4096], grad_batch=64, grad_steps=1000, devices=[1, 2, 4],
-            device_batch=4096, device_steps=500, repeats=5, matmul_n=4096,
-            landing_steps=14000, unrolls=[1, 2, 4, 8], latency_calls=2000, gains="design")
+            diffrax_batches=[1, 256, 4096], grad_batch=64, grad_steps=1000,
+            grad_memory_batch=1024, grad_memory_steps=20000, devices=[1, 2, 4],
+            device_batch=4096, device_steps=500, repeats=3, matmul_n=4096,
+            landing_steps=14000, unrolls=[1, 2, 4, 8], lane=None, lanes_batch=4096,
+            lanes=[16, 64, 256, 1024], latency_calls=2000, gains="design")
 DT = 1e-3
 
 
@@ -115,10 +118,9 @@ class Setup:
 
         return jax.random.split(jax.random.PRNGKey(0), batch)
 
-    def jax_fn(self, n_steps, step=None, unroll=1, public=False):
-        """jit(vmap(closed loop over keys)) returning the final state and metrics."""
-        import jax
-
+    def one_run(self, n_steps, step=None, unroll=1, public=True):
+        """One closed-loop run of ``n_steps`` as a function of its PRNG key: the public
+        ``simulate_jit`` (final x, metrics) or the bench ``rollout`` with ``step``/``unroll``."""
         from eabs_jax.closed_loop.simulate import simulate_jit
         from studies.bench.rollout import rollout
 
@@ -132,13 +134,43 @@ class Setup:
             def one(key):
                 return rollout(s.params, s.gains, s.scenario, key, s.evaluation, DT, n_steps,
                                s.config, step=step, unroll=unroll)
-        return jax.jit(jax.vmap(one))
+        return one
+
+    def jax_fn(self, n_steps, step=None, unroll=1, public=False, lane=None):
+        """jit of the closed loop over a batch of keys, returning final state and metrics.
+
+        ``lane=None``: one ``vmap`` over the whole batch.  ``lane=L``: ``lax.map`` over lanes
+        of ``L`` runs, each lane a ``vmap``: the layout of the batch engine
+        (:class:`eabs_jax.batch.ChunkRunner`, whose fixed lane width makes rows independent of
+        the chunk size); ``eabs bench`` measures what it costs against the wide ``vmap``.
+        """
+        import jax
+
+        one = self.one_run(n_steps, step, unroll, public)
+        return jax.jit(in_lanes(jax.vmap(one), lane))
 
     def numpy_loop(self):
         from studies.bench.numpy_loop import NumpyClosedLoop
 
         return NumpyClosedLoop(self.params, self.gains, self.scenario, self.evaluation, DT,
                                self.config)
+
+
+def in_lanes(batched, lane):
+    """``batched`` (a function over a leading batch axis) run as ``lax.map`` over lanes of
+    ``lane`` rows; ``lane=None`` or a batch no wider than one lane calls it directly."""
+    import jax
+
+    def run(keys):
+        B = keys.shape[0]
+        if lane is None or B <= lane:
+            return batched(keys)
+        if B % lane:
+            raise ValueError(f"batch {B} is not a multiple of the lane width {lane}")
+        out = jax.lax.map(batched, keys.reshape((B // lane, lane) + keys.shape[1:]))
+        return jax.tree_util.tree_map(lambda a: a.reshape((B,) + a.shape[2:]), out)
+
+    return run
 
 
 def compile_and_time(fn, args, repeats):
@@ -156,10 +188,11 @@ def bench_throughput(s: Setup, cfg: dict, log) -> dict:
     from studies.bench.peers import diffrax_step, scipy_run
 
     R, n = cfg["repeats"], cfg["steps"]
-    res = {"eabs_jax": {}, "eabs_jax_reference_step": {}, "numpy_vectorized": {},
-           "scipy_per_run": {}, "diffrax": {}}
+    res = {"eabs_jax": {}, "eabs_jax_reference_step": {}, "eabs_jax_one_vmap": {},
+           "numpy_vectorized": {}, "scipy_per_run": {}, "diffrax": {}}
+    L = cfg["lane"]
     ratios = {"speedup_vs_numpy": {}, "speedup_vs_scipy": {}, "speedup_vs_diffrax": {},
-              "optimised_over_reference": {}}
+              "optimised_over_reference": {}, "lanes_over_one_vmap": {}}
     numpy_loop = s.numpy_loop()
     # scipy: a few single runs, steps/s extrapolates linearly in batch (one run at a time)
     scipy_rates = []
@@ -175,17 +208,23 @@ def bench_throughput(s: Setup, cfg: dict, log) -> dict:
     dstep = diffrax_step()
     for B in cfg["batches"]:
         keys = s.keys(B)
-        fn_pub = s.jax_fn(n, public=True)
-        fn_ref = s.jax_fn(n, step=loop_step_reference)
+        # eabs_jax, its reference step and diffrax in the same batch layout (``lane``: one
+        # vmap over the batch when None, else lanes of L runs as the batch engine runs them)
+        fn_pub = s.jax_fn(n, public=True, lane=L)
+        fn_ref = s.jax_fn(n, step=loop_step_reference, lane=L)
         c_pub, comp_pub, _ = compile_and_time(fn_pub, (keys,), 0)
         c_ref, comp_ref, _ = compile_and_time(fn_ref, (keys,), 0)
+        c_vm = (compile_and_time(s.jax_fn(n, public=True), (keys,), 0)[0]
+                if L is not None and B > L else None)
         c_dfx = None
         if B in cfg["diffrax_batches"]:
-            c_dfx, comp_dfx, _ = compile_and_time(s.jax_fn(n, step=dstep), (keys,), 0)
-        t_pub, t_ref, t_dfx, t_np = [], [], [], []
+            c_dfx, comp_dfx, _ = compile_and_time(s.jax_fn(n, step=dstep, lane=L), (keys,), 0)
+        t_pub, t_ref, t_vm, t_dfx, t_np = [], [], [], [], []
         for r in range(R):
             t_pub.append(_timed(c_pub, keys))
             t_ref.append(_timed(c_ref, keys))
+            if c_vm is not None:
+                t_vm.append(_timed(c_vm, keys))
             if c_dfx is not None:
                 t_dfx.append(_timed(c_dfx, keys))
             if B in cfg["numpy_batches"]:
@@ -195,6 +234,9 @@ def bench_throughput(s: Setup, cfg: dict, log) -> dict:
         thr = lambda ts, steps: [B * steps / t for t in ts]  # noqa: E731
         res["eabs_jax"][B] = {"steps_per_s": thr(t_pub, n), "compile_s": comp_pub}
         res["eabs_jax_reference_step"][B] = {"steps_per_s": thr(t_ref, n), "compile_s": comp_ref}
+        if t_vm:
+            res["eabs_jax_one_vmap"][B] = {"steps_per_s": thr(t_vm, n)}
+            ratios["lanes_over_one_vmap"][B] = stats(np.array(t_vm) / np.array(t_pub))
         ratios["optimised_over_reference"][B] = stats(np.array(t_ref) / np.array(t_pub))
         if t_dfx:
             res["diffrax"][B] = {"steps_per_s": thr(t_dfx, n), "compile_s": comp_dfx}
@@ -209,7 +251,7 @@ def bench_throughput(s: Setup, cfg: dict, log) -> dict:
             f"{np.median(thr(t_ref, n)):.0f}), numpy "
             f"{np.median(thr(t_np, cfg['numpy_steps'])) if t_np else float('nan'):.0f}, diffrax "
             f"{np.median(thr(t_dfx, n)) if t_dfx else float('nan'):.0f}")
-    return {"results": res, "ratios": ratios, "steps": n, "dt": DT}
+    return {"results": res, "ratios": ratios, "steps": n, "dt": DT, "lane": L}
 
 
 def bench_unroll(s: Setup, cfg: dict, log) -> dict:
@@ -224,6 +266,19 @@ def bench_unroll(s: Setup, cfg: dict, log) -> dict:
         out[u] = {"steps_per_s": [B * cfg["steps"] / t for t in ts], "compile_s": comp}
         log(f"unroll={u} (B={B}): {np.median(out[u]['steps_per_s']):.0f} steps/s")
     return {"batch": B, "by_unroll": out}
+
+
+def bench_lanes(s: Setup, cfg: dict, log) -> dict:
+    """Throughput at one large batch against the lane width (``None`` = one wide vmap)."""
+    B = cfg["lanes_batch"]
+    keys = s.keys(B)
+    out = {}
+    for lane in cfg["lanes"]:
+        c, comp, ts = compile_and_time(s.jax_fn(cfg["steps"], public=True, lane=lane),
+                                       (keys,), cfg["repeats"])
+        out[str(lane)] = {"steps_per_s": [B * cfg["steps"] / t for t in ts], "compile_s": comp}
+        log(f"lane={lane} (B={B}): {np.median(out[str(lane)]['steps_per_s']):.0f} steps/s")
+    return {"batch": B, "by_lane": out}
 
 
 def peak_flops(n: int, repeats: int) -> dict:
@@ -348,6 +403,39 @@ def bench_grad(s: Setup, cfg: dict, log) -> dict:
                 gm["temp_bytes"] / max(fm["temp_bytes"], 1))
         log(f"grad ({ck}): {np.median(np.array(tg) / np.array(tfwd)):.2f}x forward, temp "
             f"{gm.get('temp_bytes', 0) / 2**20:.1f} MiB (forward {fm.get('temp_bytes', 0) / 2**20:.1f})")
+    out["full_horizon_memory"] = grad_memory(s, cfg["grad_memory_batch"],
+                                             cfg["grad_memory_steps"], mem, log)
+    return out
+
+
+def grad_memory(s: Setup, batch: int, n_steps: int, mem, log) -> dict:
+    """Peak memory of a full-horizon batch gradient, from XLA's memory analysis of the compiled
+    program (compiled, not run): segment checkpointing (about sqrt(n) steps per segment)."""
+    import jax
+    import jax.numpy as jnp
+
+    from studies.bench.rollout import rollout
+
+    keys = s.keys(batch)
+    segment = min((d for d in range(1, n_steps + 1) if n_steps % d == 0),
+                  key=lambda d: abs(d - n_steps ** 0.5))
+
+    def loss(gains):
+        def one(key):
+            final, m = rollout(s.params, gains, s.scenario, key, s.evaluation, DT, n_steps,
+                               s.config, checkpoint="segment", segment=segment)
+            return final.x[0] + m.peak_J1
+        return jnp.mean(jax.vmap(one)(keys))
+
+    t0 = time.perf_counter()
+    compiled = jax.jit(jax.grad(loss)).lower(s.gains).compile()
+    out = {"batch": batch, "steps": n_steps, "horizon_s": n_steps * DT, "segment": segment,
+           "compile_s": time.perf_counter() - t0, "memory": mem(compiled),
+           "note": "memory_analysis of the compiled gradient (not executed)"}
+    total = sum(v for k, v in out["memory"].items() if k.endswith("_bytes"))
+    out["total_gib"] = total / 2**30
+    log(f"full-horizon gradient, {batch} runs x {n_steps} steps (segment checkpointing): "
+        f"{out['total_gib']:.2f} GiB")
     return out
 
 
@@ -365,7 +453,7 @@ def bench_devices(s: Setup, cfg: dict, out_dir: Path, log) -> dict:
                             f" --xla_force_host_platform_device_count={nd}").strip()
         cmd = [sys.executable, "-m", "studies.bench.devices", "--batch",
                str(cfg["device_batch"]), "--steps", str(cfg["device_steps"]), "--repeats",
-               str(cfg["repeats"]), "--gains", str(gains_file)]
+               str(cfg["repeats"]), "--gains", str(gains_file), "--lane", str(cfg["lane"] or 0)]
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env,
                               cwd=str(Path(__file__).resolve().parents[2]))
         if proc.returncode != 0:
@@ -465,6 +553,7 @@ def run_bench(quick: bool, out: Path, log=print, overrides: dict | None = None) 
     log(f"machine: {result['machine']['cpu']}, BLAS {result['machine']['blas']['corename']}")
     result["throughput"] = bench_throughput(s, cfg, log)
     result["unroll"] = bench_unroll(s, cfg, log)
+    result["lanes"] = bench_lanes(s, cfg, log)
     result["limit"], jitted = bench_limit(s, cfg, result["throughput"], log)
     result["grad"] = bench_grad(s, cfg, log)
     result["devices"] = bench_devices(s, cfg, out, log)
@@ -489,6 +578,7 @@ def summary(result: dict) -> dict:
         "speedup_vs_diffrax": biggest(r["speedup_vs_diffrax"]),
         "speedup_vs_diffrax_batch": max(r["speedup_vs_diffrax"], key=int),
         "optimised_over_reference": biggest(r["optimised_over_reference"]),
+        "lanes_over_one_vmap": biggest(r["lanes_over_one_vmap"]),
         "fraction_of_peak": result["limit"]["fraction_of_peak"],
         "grad_over_forward": result["grad"]["grad_checkpoint_none"]["grad_over_forward"],
         "grad_over_forward_checkpointed": result["grad"]["grad_checkpoint_step"][

@@ -13,21 +13,26 @@ def main() -> None:
     parser.add_argument("--steps", type=int, required=True)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--gains", required=True, help="npz written by the parent bench")
+    parser.add_argument("--lane", type=int, default=0, help="runs per vmap lane (0: one vmap)")
     a = parser.parse_args()
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from jax.sharding import NamedSharding, PartitionSpec
+    import numpy as np
+    from jax.sharding import NamedSharding, PartitionSpec as P
 
-    from studies.bench.core import Setup
+    from studies.bench.core import Setup, in_lanes
 
     s = Setup(gains_file=a.gains)
     n_dev = jax.local_device_count()
-    import numpy as np
-
-    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("b",))  # Auto axes: GSPMD splits the vmap
-    keys = jax.device_put(s.keys(a.batch), NamedSharding(mesh, PartitionSpec("b")))
-    fn = s.jax_fn(a.steps, public=True)
+    if a.batch % n_dev:
+        raise SystemExit(f"batch {a.batch} is not a multiple of {n_dev} devices")
+    # as the batch engine does: shard_map over the devices, lanes of vmap on each device
+    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("b",))
+    keys = jax.device_put(s.keys(a.batch), NamedSharding(mesh, P("b")))
+    per_device = jax.vmap(s.one_run(a.steps))
+    fn = jax.jit(jax.shard_map(in_lanes(per_device, a.lane or None), mesh=mesh, in_specs=P("b"),
+                               out_specs=P("b"), check_vma=False))
     t0 = time.perf_counter()
     compiled = fn.lower(keys).compile()
     compile_s = time.perf_counter() - t0

@@ -21,6 +21,7 @@ def _med(v):
 def markdown(r: dict) -> str:
     m, t = r["machine"], r["throughput"]
     res, rat = t["results"], t["ratios"]
+    lanes = "" if t.get("lane") is None else f" (lanes of {t['lane']})"
     lines = [
         f"Machine: {m['cpu']} ({m['cores']} cores), {m['date']}, jax {m['jax']} "
         f"({m['backend']}), numpy {m['numpy']} with OpenBLAS kernel `{m['blas']['corename']}` "
@@ -31,20 +32,21 @@ def markdown(r: dict) -> str:
         "",
         "Closed-loop steps per second (median over repeats):",
         "",
-        "| batch | eabs_jax | eabs_jax, reference step | diffrax | numpy_vectorized | "
-        "scipy_per_run |",
-        "|---|---|---|---|---|---|",
+        f"| batch | eabs_jax{lanes} | eabs_jax, reference step | "
+        "eabs_jax, one wide vmap | diffrax | numpy_vectorized | scipy_per_run |",
+        "|---|---|---|---|---|---|---|",
     ]
     sc = f"{np.median(res['scipy_per_run']['steps_per_s']):.3g}"
     for b in sorted(res["eabs_jax"], key=int):
         lines.append(f"| {b} | {_med(res['eabs_jax'][b])} | "
-                     f"{_med(res['eabs_jax_reference_step'][b])} | {_med(res['diffrax'].get(b))} "
+                     f"{_med(res['eabs_jax_reference_step'][b])} | "
+                     f"{_med(res.get('eabs_jax_one_vmap', {}).get(b))} | {_med(res['diffrax'].get(b))} "
                      f"| {_med(res['numpy_vectorized'].get(b))} | {sc} |")
     lines += ["", "Ratios (min / median / max over repeats, paired back to back):", "",
               "| ratio | batch | min / median / max |", "|---|---|---|"]
     for name in ("speedup_vs_numpy", "speedup_vs_scipy", "speedup_vs_diffrax",
-                 "optimised_over_reference"):
-        for b in sorted(rat[name], key=int):
+                 "optimised_over_reference", "lanes_over_one_vmap"):
+        for b in sorted(rat.get(name, {}), key=int):
             lines.append(f"| `{name}` | {b} | {_mmm(rat[name][b])} |")
     lim, g = r["limit"], r["grad"]
     lines += [
@@ -73,6 +75,13 @@ def markdown(r: dict) -> str:
         "",
         "Unroll (batch {}): ".format(r["unroll"]["batch"]) + ", ".join(
             f"{u}: {_med(v)}" for u, v in r["unroll"]["by_unroll"].items()) + " steps/s.",
+        "",
+        "Lane width (batch {}; None = one wide vmap): ".format(r["lanes"]["batch"]) + ", ".join(
+            f"{u}: {_med(v)}" for u, v in r["lanes"]["by_lane"].items()) + " steps/s.",
+        "",
+        "Full-horizon gradient, {batch} runs x {steps} steps ({horizon_s:g} s), segment "
+        "checkpointing: {gib:.2f} GiB (XLA memory analysis of the compiled gradient).".format(
+            gib=g["full_horizon_memory"]["total_gib"], **g["full_horizon_memory"]),
         "",
         "Latency: one jitted closed-loop step called from Python at batch 1 "
         f"{_mmm(r['latency']['step_call_us'])} us; inside the scan "

@@ -10,7 +10,8 @@ import jax
 import jax.numpy as jnp
 
 from eabs_jax.closed_loop.metrics import accumulators_init, finalize
-from eabs_jax.closed_loop.simulate import fault_spans, initial_loop_state, make_body, make_loop
+from eabs_jax.closed_loop.simulate import (fault_spans, initial_loop_state, make_body, make_loop,
+                                           scan_steps, window_block)
 from eabs_jax.closed_loop.step import loop_step
 
 CHECKPOINTS = ("none", "step", "segment")
@@ -31,16 +32,16 @@ def rollout(params, gains, scenario, key, evaluation, dt, n_steps: int, config, 
             accumulators_init())
     ks = jnp.arange(n_steps)
     if checkpoint == "none":
-        carry, _ = jax.lax.scan(body, init, ks, unroll=unroll)
+        carry, _ = scan_steps(body, init, ks, loop, window_block(n_steps), unroll)
     elif checkpoint == "step":
-        carry, _ = jax.lax.scan(jax.checkpoint(body), init, ks, unroll=unroll)
+        carry, _ = scan_steps(jax.checkpoint(body), init, ks, loop, window_block(n_steps), unroll)
     elif checkpoint == "segment":
         if n_steps % segment:
             raise ValueError(f"n_steps={n_steps} is not a multiple of segment={segment}")
 
         @jax.checkpoint
         def seg(c, kk):
-            return jax.lax.scan(body, c, kk, unroll=unroll)[0], None
+            return scan_steps(body, c, kk, loop, window_block(segment), unroll)[0], None
 
         carry, _ = jax.lax.scan(seg, init, ks.reshape(-1, segment))
     else:

@@ -2,7 +2,8 @@
 
 ``--theorem 1`` and ``2`` write the ``theorem2`` design (Observer 1 from Theorem 1, Observer 2
 from Theorem 2, K from Theorem 3 step 1); ``3`` the two-step design; ``4`` the one-step one.
-Nothing is written unless every certificate passes.
+Nothing is written unless every certificate passes.  For Theorem 4 the grid table and the
+outcome (solved, shown infeasible, or neither) are printed.
 """
 from __future__ import annotations
 
@@ -38,12 +39,22 @@ def run(args) -> int:
                               fa_update=args.fa_update, eps=args.eps,
                               observer_radius=args.observer_radius)
     except SynthesisError as err:
-        print(json.dumps({"status": "failed", "theorem": err.theorem, "reason": err.reason})
-              if args.json else f"synthesis failed: {err}")
+        report = {"status": "failed", "theorem": err.theorem, "reason": err.reason}
+        if err.details is not None:
+            report.update(outcome=err.outcome, grid=err.details)
+        if args.json:
+            print(json.dumps(report, default=float))
+        else:
+            print(f"synthesis failed: {err}")
+            _print_grid(err.details)
+            if err.details is not None:
+                print(f"Theorem 4 outcome: {OUTCOME_TEXT[err.outcome]}")
         return 1
     parts = summarize_parts(result)
     report = {"status": "certified", "theorem": args.theorem, "design": result.design,
               "factorization": args.factorization, "parts": parts}
+    if args.theorem == 4:
+        report["outcome"] = parts["theorem4"]["outcome"]
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         report["content_hash"] = save_gains(args.out, result, params)["content_hash"]
@@ -59,6 +70,31 @@ def run(args) -> int:
         for q, s in enumerate(p.get("spectra", [])):
             print(f"      vertex {q}: slowest {complex(*s['slowest']):.4g}  "
                   f"fastest {complex(*s['fastest']):.4g}")
+    if args.theorem == 4:
+        _print_grid(parts["theorem4"]["grid"])
+        print(f"Theorem 4 outcome: {OUTCOME_TEXT[report['outcome']]}; chosen point "
+              f"{parts['theorem4']['scalars']}")
     if args.out is not None:
         print(f"wrote {args.out} (content hash {report['content_hash'][:12]})")
     return 0
+
+
+OUTCOME_TEXT = {"solved": "SOLVED (one-step design certified)",
+                "feasible_at_reference": "FEASIBLE, not solved in one step: (31)-(32) certified "
+                                         "at the two-step Theorem 3 gains (written as the "
+                                         "Theorem 4 gains); the one-step solve certified at "
+                                         "no grid point",
+                "infeasible": "SHOWN INFEASIBLE over the grid (solver infeasibility certificate)",
+                "unsolved": "NEITHER solved nor shown infeasible (no certified point, no "
+                            "infeasibility certificate)"}
+
+
+def _print_grid(table) -> None:
+    """One line per Theorem 4 grid point: scalars, status, solve time, eps_4, margin."""
+    for r in table or ():
+        eps = "-" if r["eps4"] is None else f"{r['eps4']:.4g}"
+        margin = f"{r['lmi_margin']:.3g}" if "lmi_margin" in r else "-"
+        print(f"  {r.get('mode', ''):18s} gamma={r['gamma']:g} theta1={r['theta1']:g} "
+              f"theta2={r['theta2']:g}: "
+              f"{r['status']:18s} {r['solve_s']:5.2f} s  eps4 {eps}  margin {margin}  "
+              f"{'certified' if r['certified'] else 'not certified'}")

@@ -135,7 +135,7 @@ def parse_study(raw: dict, base_dir=Path("."), n: int | None = None) -> Study:
         raise ValueError(f"[study].memory_mb must be > 0, got {memory_mb}")
     chunk = st.get("chunk_size")
     chunk = None if chunk is None else _int(chunk, "[study].chunk_size", 1, 10**7)
-    lane = _int(st.get("lane_width", 16), "[study].lane_width", 1, 4096)
+    lane = _int(st.get("lane_width", 128), "[study].lane_width", 1, 4096)
     bandwidth = num("reference_bandwidth", 30.0)
     loop = _loop(raw.get("loop", {}), window, dt)
     overrides = _overrides(raw.get("params", {}))

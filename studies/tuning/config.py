@@ -4,10 +4,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from eabs_jax.evaluation import SCHEMES
 from eabs_jax.tuning import LossWeights, SurrogateConfig
 from studies.toml_files import read_toml
 
 OPTIMIZERS = ("adam",)
+#: LMI scalars the differentiable Theorem 1 layer can tune (synthesis.differentiable.SCALARS).
+LMI_SCALARS = ("eps", "radius")
 
 
 @dataclass(frozen=True)
@@ -25,6 +28,7 @@ class StudySection:
     fa_range: tuple = (3.0, 8.0)  # actuator current deficit (A)
     noise_scale: float = 1.0
     checkpoint: bool = True       # jax.checkpoint the scan body (memory)
+    scheme: str = "estimate"      # residual evaluation (LoopConfig.scheme): estimate | paper
 
 
 @dataclass(frozen=True)
@@ -42,18 +46,54 @@ class InitialSection:
 
 
 @dataclass(frozen=True)
+class GuardSection:
+    """False-alarm guard: a constraint, not a weight.
+
+    With ``fa_guard`` set, ``runs`` fault-free calibration runs (noise keys from ``seed``, which
+    must differ from the training and held-out seeds) give per-channel floors
+    ``max(fault-free peak) x fa_guard`` and every iterate is projected onto ``J_th >= floor``.
+    The floor is recomputed at each iterate's t* (forward runs only), so it is always the
+    floor of the window actually used.
+    """
+
+    fa_guard: float | None = None  # None: no guard; else >= 1
+    runs: int = 128
+    seed: int = 1000
+
+
+@dataclass(frozen=True)
+class LmiSection:
+    """LMI scalars of Observer 1 (Theorem 1, eq. (18)) tuned through the differentiable layer.
+
+    ``tune`` empty: the gains are the fixed ``design_gains`` ones.  Otherwise Observer 1's gains
+    come from the barrier-regularised Theorem 1 SDP (``synthesis.differentiable``) at
+    ``eps`` and disk ``radius`` (decay ``decay`` 1/s), the named scalars are tuned in log space,
+    and an infeasible / uncertified step is halved up to ``max_shrink`` times, then dropped.
+    """
+
+    tune: tuple = ()
+    eps: float = 4.56
+    radius: float = 800.0         # 1/s, the default observer disk
+    decay: float = 10.0           # 1/s
+    max_shrink: int = 6
+
+
+@dataclass(frozen=True)
 class TuneConfig:
     study: StudySection = field(default_factory=StudySection)
     loss: LossWeights = LossWeights()
     surrogate: SurrogateConfig = SurrogateConfig()
     optimizer: OptimizerSection = field(default_factory=OptimizerSection)
     initial: InitialSection = field(default_factory=InitialSection)
+    lmi: LmiSection = field(default_factory=LmiSection)
+    guard: GuardSection = field(default_factory=GuardSection)
 
     def as_dict(self) -> dict:
         from dataclasses import asdict
         return {"study": asdict(self.study), "loss": self.loss._asdict(),
                 "surrogate": self.surrogate._asdict(), "optimizer": asdict(self.optimizer),
-                "initial": asdict(self.initial)}
+                "initial": asdict(self.initial), "lmi": asdict(self.lmi),
+                "guard": asdict(self.guard)}
 
 
 def _check_keys(table, known, where):
@@ -82,7 +122,8 @@ def _num(where, key, value, kind=float, low=None, high=None, open_low=False):
 def parse_config(raw: dict) -> TuneConfig:
     """Validated :class:`TuneConfig` from a parsed TOML document (``ValueError`` naming the field)."""
     sections = {"study": StudySection, "loss": LossWeights, "surrogate": SurrogateConfig,
-                "optimizer": OptimizerSection, "initial": InitialSection}
+                "optimizer": OptimizerSection, "initial": InitialSection, "lmi": LmiSection,
+                "guard": GuardSection}
     _check_keys(raw, sections, "top level")
     for name, cls in sections.items():
         known = cls._fields if hasattr(cls, "_fields") else cls.__dataclass_fields__
@@ -106,6 +147,8 @@ def parse_config(raw: dict) -> TuneConfig:
                 raise ValueError(f"[study] {key} needs low <= high, got {o}")
     if "checkpoint" in s and not isinstance(s["checkpoint"], bool):
         raise ValueError(f"[study] checkpoint must be true/false, got {s['checkpoint']!r}")
+    if s.get("scheme", "estimate") not in SCHEMES:
+        raise ValueError(f"[study] scheme {s['scheme']!r}: choose one of {SCHEMES}")
     study = StudySection(**s)
     if study.train_seed == study.test_seed:
         raise ValueError(f"[study] train_seed and test_seed must differ (both {study.train_seed})"
@@ -121,6 +164,7 @@ def parse_config(raw: dict) -> TuneConfig:
                           for k, v in raw.get("loss", {}).items()})
     surrogate = SurrogateConfig(**{k: _num("surrogate", k, v, float, 0.0, open_low=True)
                                    for k, v in raw.get("surrogate", {}).items()})
+    lmi = _parse_lmi(dict(raw.get("lmi", {})), study)
     o = dict(raw.get("optimizer", {}))
     if o.get("name", "adam") not in OPTIMIZERS:
         raise ValueError(f"[optimizer] name {o['name']!r}: choose one of {OPTIMIZERS}")
@@ -140,7 +184,46 @@ def parse_config(raw: dict) -> TuneConfig:
     if not 2 * study.dt <= initial.window <= study.window_max:
         raise ValueError(f"[initial] window {initial.window} must lie in [2 dt, window_max = "
                          f"{study.window_max}]")
-    return TuneConfig(study, loss, surrogate, OptimizerSection(**o), initial)
+    guard = _parse_guard(dict(raw.get("guard", {})), study, "guard" in raw)
+    return TuneConfig(study, loss, surrogate, OptimizerSection(**o), initial, lmi, guard)
+
+
+def _parse_guard(g: dict, study: StudySection, present: bool) -> GuardSection:
+    """The ``[guard]`` table: ``fa_guard >= 1``, ``runs >= 1``, a seed of its own."""
+    if present and "fa_guard" not in g:
+        raise ValueError("[guard] needs fa_guard (>= 1, e.g. 1.05): the floor is the largest "
+                         "fault-free calibration peak x fa_guard")
+    # fa_guard < 1 would put the floor below known fault-free peaks; runs = 0: no floor at all
+    for key, kind, low in (("fa_guard", float, 1.0), ("runs", int, 1), ("seed", int, 0)):
+        if key in g:
+            g[key] = _num("guard", key, g[key], kind, low)
+    guard = GuardSection(**g)
+    if guard.fa_guard is not None and guard.seed in (study.train_seed, study.test_seed):
+        raise ValueError(f"[guard] seed {guard.seed} must differ from train_seed "
+                         f"{study.train_seed} and test_seed {study.test_seed}: the floor must "
+                         "come from calibration runs of its own")
+    return guard
+
+
+def _parse_lmi(m: dict, study: StudySection) -> LmiSection:
+    tune = m.get("tune", [])
+    if not (isinstance(tune, list) and all(isinstance(n, str) for n in tune)):
+        raise ValueError(f"[lmi] tune must be a list of names from {LMI_SCALARS}, got {tune!r}")
+    bad = sorted(set(tune) - set(LMI_SCALARS)) + sorted(n for n in set(tune) if tune.count(n) > 1)
+    if bad:
+        raise ValueError(f"[lmi] tune: unknown or repeated scalar(s) {bad}; known: {LMI_SCALARS}")
+    m["tune"] = tuple(tune)
+    for key in ("eps", "radius", "decay"):
+        if key in m:
+            m[key] = _num("lmi", key, m[key], float, 0.0, open_low=key != "decay")
+    if "max_shrink" in m:
+        m["max_shrink"] = _num("lmi", "max_shrink", m["max_shrink"], int, 0)
+    lmi = LmiSection(**m)
+    if lmi.tune and study.scheme != "paper":
+        raise ValueError(f"[lmi] tune = {list(lmi.tune)} tunes Observer 1 (Theorem 1), whose "
+                         "residual enters J only with [study] scheme = \"paper\" (got "
+                         f"{study.scheme!r}): the loss would not depend on the scalars")
+    return lmi
 
 
 def load_config(path) -> TuneConfig:

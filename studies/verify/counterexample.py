@@ -21,7 +21,7 @@ from eabs_jax.batch.sampling import FAULT_NAMES, PRESET_NAMES, RUNWAY_NAMES, Run
 from eabs_jax.closed_loop import default_evaluation, simulate
 from eabs_jax.faults import FaultProfile
 from eabs_jax.tyre import TyreCurve
-from eabs_jax.verify.requirements import NAMES, Bounds, fault_free_twin, requirement_margins
+from eabs_jax.verify.requirements import NAMES, Bounds, fault_free_twin, requirement_margins_jit
 
 SCALARS = ("mass", "v0", "target", "noise_scale", "disturbance_scale")
 
@@ -109,6 +109,8 @@ def replay(path, rtol: float = 1e-6) -> Replay:
     sample = sample_from_toml(run)
     preset = PRESET_NAMES[int(sample.reported)]
     gains = scaled_gains(study_gains(study).by_preset[preset], ce.get("gains_scale", {}))
+    # rho as the engine's stacked gains carry it (an array), so the replay reuses its compilation
+    gains = gains._replace(rho=jnp.asarray(gains.rho, float))
     params = run_params(study.base_params("dry"), jax.tree_util.tree_map(jnp.asarray, sample))
     scenario = run_scenario(jax.tree_util.tree_map(jnp.asarray, sample), study.reference_bandwidth)
     thresholds = np.asarray(ce["thresholds"], float)
@@ -119,8 +121,10 @@ def replay(path, rtol: float = 1e-6) -> Replay:
                     study.loop._replace(record_every=1))
     twin = simulate(params, gains, fault_free_twin(scenario), key, evaluation, study.dt,
                     study.t_final, study.loop._replace(record_every=0))
-    m = requirement_margins(params, scenario, evaluation, main.trace, main.metrics, twin.metrics,
-                            bounds, study.dt, study.loop.factorization, ce["detection"])
+    m = requirement_margins_jit(params, scenario, evaluation, main.trace, main.metrics,
+                                twin.metrics, bounds, study.dt,
+                                factorization=study.loop.factorization,
+                                detection=ce["detection"])
     margins = np.asarray(m.margin)
     r = NAMES.index(ce["requirement"])
     stored = float(ce["margin"])
