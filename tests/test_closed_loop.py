@@ -124,23 +124,23 @@ def test_bad_scenario_input_is_refused(build, match):
         build()
 
 
-@pytest.mark.parametrize("window", [0.0205, 0.2505])   # n = 20 (< block) and 250 (> block)
-def test_block_window_scan_equals_per_step_scan_bit_for_bit(window):
+def test_block_window_scan_equals_per_step_scan_bit_for_bit():
     """``scan_steps`` (ring buffer read/written once per block) gives exactly the per-step
     scan: traces, metrics and final state, through faults and the stop at v_L (inactive
-    steps), with t* off the dt grid (interpolated oldest sample) and t* shorter than a block."""
+    steps), with t* off the dt grid (interpolated oldest sample), for t* = 20.5 ms (n = 20,
+    shorter than the 60-step block) and 250.5 ms (n = 250, longer), batched in one compile."""
     params = make_params(v0=7.0)                          # stops at v_L = 5 m/s within 1.2 s
     scenario = make_scenario(
         sensor=make_fault("oscillation", onset=0.1, magnitude=3.0, frequency=2.0,
                           channel="sensor"),
         actuator=make_fault("bias", onset=0.2, magnitude=-2.0, channel="actuator"))
-    ev = default_evaluation(window=window, thresholds=(0.5, 0.5), start=0.05)
     config = LoopConfig(window_capacity=260, record_every=1)
     n_steps = 1200
     assert window_block(n_steps) == 60
     g = gains()
 
-    def run(key, block):
+    def run(key, window, block):
+        ev = default_evaluation(window=window, thresholds=(0.5, 0.5), start=0.05)
         loop = make_loop(params, g, scenario, ev, 1e-3, config)
         spans = fault_spans(scenario, n_steps * loop.dt)
         init = (initial_loop_state(params, g, loop.model, config.window_capacity),
@@ -150,8 +150,9 @@ def test_block_window_scan_equals_per_step_scan_bit_for_bit(window):
         return final, finalize(acc, final.x[0] > params.v_L, spans, loop.dt), trace
 
     keys = jax.random.split(jax.random.PRNGKey(5), 2)
-    per_step = jax.jit(jax.vmap(lambda k: run(k, 1)))(keys)
-    blocked = jax.jit(jax.vmap(lambda k: run(k, 60)))(keys)
+    windows = jnp.asarray([0.0205, 0.2505])
+    per_step = jax.jit(jax.vmap(lambda k, w: run(k, w, 1)))(keys, windows)
+    blocked = jax.jit(jax.vmap(lambda k, w: run(k, w, 60)))(keys, windows)
     assert not bool(jnp.all(per_step[2].active))          # the stop happened in the horizon
     assert float(jnp.max(per_step[2].J)) > 0
     for a, b in zip(jax.tree_util.tree_leaves(per_step), jax.tree_util.tree_leaves(blocked)):
