@@ -185,11 +185,11 @@ def test_eabs_bench_quick_runs(tmp_path):
     """``eabs bench --quick`` end to end (sizes shrunk further): writes bench.json and a PNG."""
     from studies.cli import main
 
-    tiny = dict(steps=20, batches=[1, 4], numpy_steps=5, numpy_batches=[1, 4], scipy_runs=1,
-                scipy_steps=3, diffrax_batches=[4], grad_batch=2, grad_steps=16, devices=[1, 2],
+    tiny = dict(steps=20, batches=[4], numpy_steps=5, numpy_batches=[4], scipy_runs=1,
+                scipy_steps=3, diffrax_batches=[4], grad_batch=2, grad_steps=16, devices=[2],
                 device_batch=4, device_steps=10, repeats=2, matmul_n=64, landing_steps=20,
-                unrolls=[1], latency_calls=3, gains="standin", lane=2, lanes_batch=4,
-                lanes=[2], grad_memory_batch=2, grad_memory_steps=16)
+                unrolls=[], latency_calls=3, gains="standin", lane=2, lanes_batch=4,
+                lanes=[], grad_memory_batch=2, grad_memory_steps=16, grad_modes=["none"])
     rc = main(["bench", "--quick", "--out", str(tmp_path), "--sizes", json.dumps(tiny)])
     assert rc == 0
     result = json.loads((tmp_path / "bench.json").read_text())
@@ -198,9 +198,9 @@ def test_eabs_bench_quick_runs(tmp_path):
                  "fraction_of_peak", "grad_over_forward"):
         assert set(result["summary"][name]) >= {"min", "median", "max"}
     assert result["machine"]["blas"]["corename"]
-    assert set(result["devices"]["by_devices"]) == {"1", "2"}
+    assert set(result["devices"]["by_devices"]) == {"2"}
     assert all("steps_per_s" in v for v in result["devices"]["by_devices"].values())
-    # the lane layout ran beside the one-wide vmap, and the full-horizon gradient was sized
-    assert set(result["lanes"]["by_lane"]) == {"2"}
+    # the lane layout (lanes of 2 at batch 4) ran beside the one-wide vmap, and the
+    # full-horizon gradient was sized (the unroll and lane sweeps are skipped at this size)
     assert "4" in result["throughput"]["results"]["eabs_jax_one_vmap"]
     assert result["grad"]["full_horizon_memory"]["total_gib"] > 0

@@ -25,14 +25,16 @@ QUICK = dict(steps=300, batches=[256], numpy_steps=30, numpy_batches=[256],
              scipy_runs=2, scipy_steps=20, diffrax_batches=[256], grad_batch=8, grad_steps=100,
              grad_memory_batch=64, grad_memory_steps=2000, devices=[1, 2], device_batch=256,
              device_steps=100, repeats=3, matmul_n=1024, landing_steps=2000, unrolls=[1],
-             lane=None, lanes_batch=256, lanes=[64], latency_calls=200, gains="design")
+             lane=None, lanes_batch=256, lanes=[64], latency_calls=200, gains="design",
+             grad_modes=["none", "step", "segment"])
 FULL = dict(steps=1000, batches=[1, 16, 256, 4096], numpy_steps=50,
             numpy_batches=[1, 16, 256, 4096], scipy_runs=3, scipy_steps=200,
             diffrax_batches=[1, 256, 4096], grad_batch=64, grad_steps=1000,
             grad_memory_batch=1024, grad_memory_steps=20000, devices=[1, 2, 4],
             device_batch=4096, device_steps=500, repeats=3, matmul_n=4096,
             landing_steps=14000, unrolls=[1, 2, 4, 8], lane=None, lanes_batch=4096,
-            lanes=[16, 64, 256, 1024], latency_calls=2000, gains="design")
+            lanes=[16, 64, 256, 1024], latency_calls=2000, gains="design",
+            grad_modes=["none", "step", "segment"])
 DT = 1e-3
 
 
@@ -390,7 +392,9 @@ def bench_grad(s: Setup, cfg: dict, log) -> dict:
     out = {"batch": B, "steps": n, "segment": segment, "forward": {"s": tf, "compile_s": comp_f, "memory": mem(cf)},
            "loss": "mean over the batch of v_final + 1e-3 w_final + window sums + peak J1; "
                    "gradient w.r.t. every gain (S, Q, W1, W2, V2, K, rho)"}
-    for ck in ("none", "step", "segment"):
+    for ck in cfg["grad_modes"]:
+        if ck not in ("none", "step", "segment"):
+            raise ValueError(f"unknown grad mode {ck!r}; choose from none, step, segment")
         g = jax.jit(jax.grad(lambda gg, ck=ck: loss(gg, ck)))
         cg, comp_g, tg = compile_and_time(g, (s.gains,), R)
         tfwd = [_timed(cf, s.gains) for _ in range(R)]
@@ -581,8 +585,8 @@ def summary(result: dict) -> dict:
         "lanes_over_one_vmap": biggest(r["lanes_over_one_vmap"]),
         "fraction_of_peak": result["limit"]["fraction_of_peak"],
         "grad_over_forward": result["grad"]["grad_checkpoint_none"]["grad_over_forward"],
-        "grad_over_forward_checkpointed": result["grad"]["grad_checkpoint_step"][
-            "grad_over_forward"],
+        "grad_over_forward_checkpointed": result["grad"].get("grad_checkpoint_step", {}).get(
+            "grad_over_forward"),
     }
 
 

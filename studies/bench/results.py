@@ -52,7 +52,7 @@ def markdown(r: dict) -> str:
     lines += [
         f"| `fraction_of_peak` | {lim['at_batch']} | {_mmm(lim['fraction_of_peak'])} |",
     ]
-    for ck in ("none", "step", "segment"):
+    for ck in [c for c in ("none", "step", "segment") if f"grad_checkpoint_{c}" in g]:
         e = g[f"grad_checkpoint_{ck}"]
         lines.append(f"| `grad_over_forward` (checkpoint {ck}) | {g['batch']} | "
                      f"{_mmm(e['grad_over_forward'])} |")
@@ -67,7 +67,7 @@ def markdown(r: dict) -> str:
         "Reverse mode (batch {}, {} steps): temp memory forward {:.1f} MiB; ".format(
             g["batch"], g["steps"], g["forward"]["memory"].get("temp_bytes", 0) / 2**20)
         + "; ".join(f"grad, checkpoint {ck}: {g[f'grad_checkpoint_{ck}']['memory'].get('temp_bytes', 0) / 2**20:.1f} MiB"
-                    for ck in ("none", "step", "segment")) + ".",
+                    for ck in ("none", "step", "segment") if f"grad_checkpoint_{ck}" in g) + ".",
         "",
         "Device scaling (forced host devices, batch {}): ".format(r["devices"]["batch"])
         + ", ".join(f"{d}: {_med(v)} steps/s" for d, v in sorted(
