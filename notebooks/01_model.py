@@ -31,10 +31,6 @@
 # to `EABS_NB_OUT` (a temporary directory when unset).
 
 # %%
-import os
-import tempfile
-from pathlib import Path
-
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -51,21 +47,12 @@ from eabs_jax.params import parameter_table_markdown
 from eabs_jax.ts import (FACTORIZATIONS, blend, fuzzy_sets, membership_weights, premise_box,
                          premises, saturate_premises, state_matrix, ts_model, vertex_premises)
 from studies.model_check import check_factorization, fixed_observer_modes
+from studies.notebook_io import output_dir, save, small_run
 
-SMALL = os.environ.get("EABS_NB_SMALL", "") not in ("", "0")
-OUT = Path(os.environ.get("EABS_NB_OUT") or tempfile.mkdtemp(prefix="eabs_nb01_"))
-OUT.mkdir(parents=True, exist_ok=True)
+SMALL = small_run()
+OUT = output_dir("eabs_nb01_")
 SAMPLES = 300 if SMALL else 2000          # random in-box states for the exactness check
 N_STEPS = 6000 if SMALL else 20000        # open-loop steps of 1 ms
-
-
-def save(fig, name):
-    """Write the figure to OUT; show it inline (close it under a non-interactive backend)."""
-    fig.savefig(OUT / name, dpi=100)
-    if plt.get_backend().lower() == "agg":
-        plt.close(fig)
-    else:
-        plt.show()
 
 
 print(f"SMALL={SMALL}, figures -> {OUT}")
@@ -102,7 +89,7 @@ ax.set_xlabel("slip lambda")
 ax.set_ylabel("mu")
 ax.legend()
 ax.set_title("magic formula (4), runway presets")
-save(fig, "tyre_curves.png")
+save(fig, OUT / "tyre_curves.png")
 pd.DataFrame(rows).set_index("runway")
 
 # %% [markdown]
@@ -131,7 +118,7 @@ axes[2].plot(t, lam)
 axes[2].set_ylabel("slip")
 axes[2].set_xlabel("t (s)")
 fig.suptitle(f"open loop, u = {CURRENT:g} A: the wheel locks")
-save(fig, "open_loop.png")
+save(fig, OUT / "open_loop.png")
 stop_time, stop_distance = stopping_metrics(trace, 1e-3)
 print(f"wheel locked (slip > 0.99) from t = {t[np.argmax(lam > 0.99)]:.3f} s; "
       f"final slip {lam[-1]:.3f}; stopping time {float(stop_time):.2f} s, "
@@ -167,7 +154,7 @@ for i, ax in enumerate(axes):
     ax.legend(fontsize=8)
 fig.suptitle("fuzzy sets of the three premises (paper factorisation)")
 fig.tight_layout()
-save(fig, "fuzzy_sets.png")
+save(fig, OUT / "fuzzy_sets.png")
 
 # %% [markdown]
 # The memberships along the open-loop run above: the premises are computed from the true
@@ -184,7 +171,7 @@ for q in range(8):
 ax.set_xlabel("t (s)")
 ax.set_ylabel("alpha_p")
 ax.legend(ncol=4, fontsize=7)
-save(fig, "memberships_open_loop.png")
+save(fig, OUT / "memberships_open_loop.png")
 print("max |sum_p alpha_p - 1| =", float(np.max(np.abs(alpha_run.sum(axis=1) - 1.0))))
 
 # %% [markdown]
@@ -262,7 +249,7 @@ for ax, fac in zip(axes, FACTORIZATIONS):
     ax.set_title(f"vertex eigenvalues, {fac}")
 axes[0].legend(ncol=2, fontsize=7)
 fig.tight_layout()
-save(fig, "vertex_spectra.png")
+save(fig, OUT / "vertex_spectra.png")
 
 # %% [markdown]
 # ## The fixed observer mode (section III-A, SPEC 2)

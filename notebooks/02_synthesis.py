@@ -34,10 +34,6 @@
 # `DesignResult` whose `parts[name]` holds each theorem's result and certificate.
 
 # %%
-import os
-import tempfile
-from pathlib import Path
-
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -49,25 +45,16 @@ import pandas as pd
 from eabs_jax import make_params
 from eabs_jax.gains import descriptor_matrices
 from eabs_jax.ts import ts_model
+from studies.notebook_io import output_dir, save, small_run
 from synthesis import SynthesisError, design_gains, load_gains, save_gains
 from synthesis.artifact import summarize_parts
 from synthesis.scaling import scaled_model
 from synthesis.theorem4 import DEFAULT_GRID, solve_theorem4
 
-SMALL = os.environ.get("EABS_NB_SMALL", "") not in ("", "0")
-OUT = Path(os.environ.get("EABS_NB_OUT") or tempfile.mkdtemp(prefix="eabs_nb02_"))
-OUT.mkdir(parents=True, exist_ok=True)
+SMALL = small_run()
+OUT = output_dir("eabs_nb02_")
 #: Theorem 4 scalar grid: one point when small, the default 2 x 3 x 2 grid otherwise.
 T4_GRID = {"gamma": (1.0,), "theta1": (1e3,), "theta2": (1.0,)} if SMALL else DEFAULT_GRID
-
-
-def save(fig, name):
-    """Write the figure to OUT; show it inline (close it under a non-interactive backend)."""
-    fig.savefig(OUT / name, dpi=100)
-    if plt.get_backend().lower() == "agg":
-        plt.close(fig)
-    else:
-        plt.show()
 
 
 p = make_params()
@@ -180,7 +167,7 @@ for row, key in zip(axes, keys):
         ax.set_title(f"{name}: {key[0]}, {key[1]}", fontsize=9)
         ax.set_xlabel("Re (1/s)")
 fig.tight_layout()
-save(fig, "error_spectra.png")
+save(fig, OUT / "error_spectra.png")
 for key, sp in spectra.items():
     print(key, {name: f"slowest Re {eig.real.max():.4f}, fastest |lambda| {np.abs(eig).max():.4g}"
                 for name, eig in sp.items()})

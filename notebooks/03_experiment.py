@@ -36,10 +36,6 @@
 # schemes.
 
 # %%
-import os
-import tempfile
-from pathlib import Path
-
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -53,6 +49,7 @@ from IPython.display import Image, display
 from eabs_jax import make_params
 from eabs_jax.closed_loop import paper_scenarios
 from eabs_jax.faults import fault_signal
+from studies.notebook_io import output_dir, save, small_run
 from synthesis import design_gains
 from studies.reproduce import SCENARIO_FAULTS, ReproduceOptions, run_reproduction
 
@@ -61,21 +58,11 @@ from studies.figures import SCENARIO_TITLES, reproduction_figures  # noqa: E402 
 
 plt.switch_backend(_backend)
 
-SMALL = os.environ.get("EABS_NB_SMALL", "") not in ("", "0")
-OUT = Path(os.environ.get("EABS_NB_OUT") or tempfile.mkdtemp(prefix="eabs_nb03_"))
-OUT.mkdir(parents=True, exist_ok=True)
+SMALL = small_run()
+OUT = output_dir("eabs_nb03_")
 T_FINAL = 8.0 if SMALL else 14.0
 OPTIONS = ReproduceOptions(t_final=T_FINAL, calibration_runs=4 if SMALL else 8,
                            schemes=("estimate",) if SMALL else ("estimate", "paper"))
-
-
-def save(fig, name):
-    """Write the figure to OUT; show it inline (close it under a non-interactive backend)."""
-    fig.savefig(OUT / name, dpi=100)
-    if plt.get_backend().lower() == "agg":
-        plt.close(fig)
-    else:
-        plt.show()
 
 
 p = make_params()
@@ -99,7 +86,7 @@ for ax, (name, title) in zip(axes, SCENARIO_TITLES.items()):
     ax.set_title(title, fontsize=9)
     ax.set_xlabel("t (s)")
 axes[0].legend(fontsize=8)
-save(fig, "faults.png")
+save(fig, OUT / "faults.png")
 
 # %% [markdown]
 # ## Gains and the runs
@@ -181,7 +168,7 @@ def show_scenario(name, scheme="estimate"):
         ax.set_xlabel("t (s)")
     fig.suptitle(f"{SCENARIO_TITLES[name]}, scheme {scheme}, FTC")
     fig.tight_layout()
-    save(fig, f"scenario_{name}.png")
+    save(fig, OUT / f"scenario_{name}.png")
     s = summary["scenarios"][name][scheme]["ftc"]
     expected = SCENARIO_FAULTS[name]
     print(f"{name}: faults {expected or 'none'}; J1 fired {s['sensor_alarm']} "

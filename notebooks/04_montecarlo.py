@@ -31,10 +31,7 @@
 
 # %%
 import json
-import os
-import tempfile
 import tomllib
-from pathlib import Path
 
 import jax
 
@@ -46,10 +43,10 @@ import pandas as pd
 from IPython.display import Image, display
 
 from studies.montecarlo import RunOptions, parse_study, run_study
+from studies.notebook_io import output_dir, small_run
 
-SMALL = os.environ.get("EABS_NB_SMALL", "") not in ("", "0")
-OUT = Path(os.environ.get("EABS_NB_OUT") or tempfile.mkdtemp(prefix="eabs_nb04_"))
-OUT.mkdir(parents=True, exist_ok=True)
+SMALL = small_run()
+OUT = output_dir("eabs_nb04_")
 N_RUNS, T_FINAL, N_CAL = (16, 3.0, 8) if SMALL else (400, 6.0, 64)
 RUNWAYS = '"dry"' if SMALL else '["dry", "wet"]'
 STUDY_DIR = OUT / "mc_study"

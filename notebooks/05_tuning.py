@@ -35,10 +35,6 @@
 # 25 steps.
 
 # %%
-import os
-import tempfile
-from pathlib import Path
-
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -53,11 +49,11 @@ from eabs_jax.closed_loop import LoopConfig
 from eabs_jax.tuning import (LossWeights, SurrogateConfig, TuneParams, sample_scenarios,
                              stack_scenarios, tune_evaluation)
 from eabs_jax.tuning.optimize import make_objective
+from studies.notebook_io import output_dir, small_run
 from synthesis import design_gains
 
-SMALL = os.environ.get("EABS_NB_SMALL", "") not in ("", "0")
-OUT = Path(os.environ.get("EABS_NB_OUT") or tempfile.mkdtemp(prefix="eabs_nb05_"))
-OUT.mkdir(parents=True, exist_ok=True)
+SMALL = small_run()
+OUT = output_dir("eabs_nb05_")
 N_RUNS, N_STEPS, STEPS = (4, 1800, 4) if SMALL else (16, 3000, 25)
 DT, START, WINDOW_MAX = 1e-3, 0.5, 0.4     # s: step, evaluation start, largest t*
 print(f"SMALL={SMALL}: {N_RUNS} runs of {N_STEPS * DT:g} s, {STEPS} Adam steps; figures -> {OUT}")

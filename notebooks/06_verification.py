@@ -34,7 +34,6 @@
 # %%
 import json
 import os
-import tempfile
 import tomllib
 from pathlib import Path
 
@@ -52,6 +51,7 @@ from eabs_jax.verify import DESCRIPTIONS, NAMES, UNITS, Bounds
 from eabs_jax.verify.certificate import (batch_certificate, boundary_1d, observer_lmi,
                                          scaling_of, theta_of_model)
 from studies.montecarlo.study import load_study
+from studies.notebook_io import output_dir, small_run
 from studies.verify.config import parse_requirements
 from studies.verify.counterexample import replay
 from synthesis.design import observer_region
@@ -64,9 +64,8 @@ from studies.verify.run import run_verify  # noqa: E402 (its plots select Agg)
 
 plt.switch_backend(_backend)
 
-SMALL = os.environ.get("EABS_NB_SMALL", "") not in ("", "0")
-OUT = Path(os.environ.get("EABS_NB_OUT") or tempfile.mkdtemp(prefix="eabs_nb06_"))
-OUT.mkdir(parents=True, exist_ok=True)
+SMALL = small_run()
+OUT = output_dir("eabs_nb06_")
 N_RUNS, STARTS, STEPS, N_CERT = (8, 1, 2, 2000) if SMALL else (32, 2, 4, 100_000)
 #: Compiled JAX computations intermittently never complete on the CPU backend of jax 0.10 on
 #: the 2-core development machine (every worker thread idle, the caller waiting in

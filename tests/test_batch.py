@@ -1,7 +1,6 @@
 """Batch engine: sampling is a pure function of (seed, run index); rows are bitwise identical
-whatever the chunk size and whatever the number of devices >= 2 (meshes of 1, 2 and 4 of the 4
-host devices of one subprocess); 1 device vs several: samples and decisions exact, float
-metrics within 1e-14 relative (see the test)."""
+whatever the chunk size and whatever the number of devices (meshes of 1, 2 and 4 of the 4 host
+devices of one subprocess)."""
 from __future__ import annotations
 
 import os
@@ -40,7 +39,7 @@ SCRIPT = textwrap.dedent("""
     evaluation = default_evaluation(0.2, (1.0, 0.05), 0.4)
     config = LoopConfig(window_capacity=202)
     out = {}
-    for devices, size in [(1, 4), (1, 12), (2, 8), (4, 32)]:
+    for devices, size in [(1, 4), (2, 8), (4, 32)]:
         mesh = Mesh(np.array(jax.local_devices()[:devices]), ("runs",))
         runner = ChunkRunner(space, make_params(), gains, config, 1e-3, 1200, size, mesh=mesh,
                              lane_width=4)
@@ -101,19 +100,27 @@ def test_rows_identical_across_chunk_sizes_and_devices(tmp_path):
     exact = lambda a, b: np.array_equal(a, b, equal_nan=a.dtype.kind in "fc")
     names = [k.split(":", 1)[1] for k in rows if k.startswith("1x4:")]
     for name in names:
-        one, two, four = column("1x4", name), column("2x8", name), column("4x32", name)
-        # bitwise across chunk sizes: 1 device, 1 vs 3 lanes per chunk
-        assert exact(one, column("1x12", name)), name
-        # bitwise across chunk sizes and device counts >= 2: 2 devices x 1 lane, chunks of 8
-        # (8 + 8 + 4 runs) vs 4 devices x 2 lanes, one padded chunk of 32
-        assert exact(two, four), name
-        # 1 device vs >= 2: shard_map over a 1-device mesh is inlined and XLA compiles it
-        # without the SPMD partitioner; the two optimised programs differ (fusion boundaries,
-        # operand order), so float metrics may differ in the last bit (seen: 1 ulp in
-        # peak_J1/peak_J2 of 2 of 20 rows); samples and decisions are exact
-        if one.dtype.kind == "f":
-            np.testing.assert_allclose(four, one, rtol=1e-14, atol=0, equal_nan=True,
-                                       err_msg=name)
-        else:
-            assert exact(one, four), name
+        # chunks of 4 (1 device x 1 lane, 5 chunks), 8 (2 devices x 1 lane: 8 + 8 + 4 runs)
+        # and one padded chunk of 32 (4 devices x 2 lanes): the same rows bit for bit
+        one = column("1x4", name)
+        assert exact(one, column("2x8", name)), name
+        assert exact(one, column("4x32", name)), name
     assert np.isfinite(column("1x4", "peak_J1")).all()
+
+
+def test_device_map_splits_in_order_and_checks_sizes():
+    import jax.numpy as jnp
+    import pytest
+    from jax.sharding import Mesh
+
+    from eabs_jax.batch import DeviceMap, gather
+
+    mesh = Mesh(np.array(jax.local_devices()[:1]), ("runs",))
+    double = DeviceMap(lambda x, scale: {"y": x * scale, "i": jnp.arange(x.shape[0])}, mesh, 6)
+    out = gather(double(np.arange(6.0), 2.0), 4)
+    assert np.array_equal(out["y"], [0.0, 2.0, 4.0, 6.0]) and out["i"].shape == (4,)
+    with pytest.raises(ValueError, match="batch of 6"):
+        double(np.arange(5.0), 2.0)
+    flat = np.array(jax.local_devices()[:1]).reshape(1, 1)
+    with pytest.raises(ValueError, match="1-D"):
+        DeviceMap(lambda x: x, Mesh(flat, ("a", "b")), 2)

@@ -1,10 +1,13 @@
-"""Chunked, vmapped, sharded batch runner: sample -> ``vmap(simulate_jit)`` -> per-run metrics.
+"""Chunked, vmapped batch runner over all local devices: sample -> ``vmap(simulate_jit)`` ->
+per-run metrics.
 
-The sample axis of a chunk is sharded over a 1-D ``Mesh`` of ``jax.local_devices()``
-(``NamedSharding(mesh, P("runs"))``; no pmap).  The chunk size is fixed for a runner, so the
-loop compiles once per (study, chunk size); the last chunk is padded (repeating its last
-index) and the padding dropped explicitly on the host.  Memory does not grow with the horizon
-(``record_every=0``; the residual window is a ring buffer in the carry).
+A chunk's sample axis is split over a 1-D ``Mesh`` of ``jax.local_devices()`` by
+``NamedSharding(mesh, P("runs"))`` (no pmap) and every device runs the same single-device
+executable on its block (:class:`eabs_jax.batch.devices.DeviceMap`): the runs are independent,
+so no collective is needed, and one program everywhere makes rows bitwise identical whatever
+the number of devices.  The chunk size is fixed for a runner; the last chunk is padded
+(repeating its last index) and the padding dropped explicitly on the host.  Memory does not
+grow with the horizon (``record_every=0``; the residual window is a ring buffer in the carry).
 """
 from __future__ import annotations
 
@@ -14,8 +17,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import Mesh
 
+from eabs_jax.batch.devices import DeviceMap, gather, local_mesh
 from eabs_jax.batch.sampling import RunSample, SampleSpace, run_params, run_scenario, sample_run
 from eabs_jax.closed_loop.config import LoopConfig
 from eabs_jax.closed_loop.metrics import RunMetrics
@@ -54,29 +58,22 @@ def chunk_size_for(memory_mb: float, config: LoopConfig, unit: int, n_runs: int,
     return max(unit, (size // unit) * unit)
 
 
-def local_mesh() -> Mesh:
-    """1-D mesh ``("runs",)`` over this process's devices."""
-    return Mesh(np.array(jax.local_devices()), ("runs",))
-
-
 class ChunkRunner:
-    """Runs chunks of global run indices; one compilation per instance.
+    """Runs chunks of global run indices; one compilation per device of the mesh.
 
-    Each device runs its share of the chunk as ``lax.map`` over *lanes* of ``lane_width``
+    Each device runs its block of the chunk as ``lax.map`` over *lanes* of ``lane_width``
     runs, each lane a ``vmap``: XLA's CPU code for a batched op depends on the batch width
     (last-bit differences), so a fixed lane width makes every run's result bitwise independent
-    of the chunk size and, for meshes of >= 2 devices, of their number (``shard_map`` over the
-    ``runs`` axis: every device count compiles the same per-device SPMD program).  A 1-device
-    mesh is the exception: ``shard_map`` inlines its body and XLA skips the SPMD partitioner,
-    so the optimised program differs and float metrics can differ from a multi-device run in
-    the last bit (samples and decisions do not); see ``studies/montecarlo/README.md``.
+    of the chunk size, and one single-device program on every device makes it independent of
+    the number of devices (1 included).
 
     Args:
       space: the sampling space; base: base ``Params`` (fixed overrides);
       gains: a ``GainSet`` with a leading axis of 4 (one per reported preset, in
         ``PRESET_NAMES`` order; unused rows may repeat another preset's gains);
       config: static loop options (``record_every`` forced to 0); dt, n_steps: the horizon;
-      chunk_size: runs per chunk (rounded up to a multiple of devices x lane width).
+      chunk_size: runs per chunk (rounded up to a multiple of devices x lane width);
+      mesh: a 1-D mesh (default: all local devices).
     """
 
     def __init__(self, space: SampleSpace, base: Params, gains: GainSet, config: LoopConfig,
@@ -88,8 +85,6 @@ class ChunkRunner:
         unit = self.mesh.devices.size * lane_width
         self.lane_width = lane_width
         self.chunk_size = int(math.ceil(max(chunk_size, 1) / unit) * unit)
-        self.sharding = NamedSharding(self.mesh, P("runs"))
-        self._replicated = NamedSharding(self.mesh, P())
         config = config._replace(record_every=0)
 
         def one(key0, index, fault_free, evaluation, gains_stack):
@@ -102,16 +97,15 @@ class ChunkRunner:
 
         lane = jax.vmap(one, in_axes=(None, 0, None, None, None))
 
-        def local(key0, indices, fault_free, evaluation, gains_stack):
+        def local(indices, key0, fault_free, evaluation, gains_stack):
             lanes = indices.reshape(-1, lane_width)
             out = jax.lax.map(lambda ix: lane(key0, ix, fault_free, evaluation, gains_stack),
                               lanes)
             return jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), out)
 
-        sharded = jax.shard_map(local, mesh=self.mesh, in_specs=(P(), P("runs"), P(), P(), P()),
-                                out_specs=P("runs"), check_vma=False)
-        self._gains = jax.device_put(gains, self._replicated)
-        self._fn = jax.jit(sharded)
+        self._devices = DeviceMap(local, self.mesh, self.chunk_size)
+        self.sharding = self._devices.sharding
+        self._gains = gains
 
     def run(self, key0, indices, evaluation: Evaluation, fault_free: bool = False
             ) -> ChunkResult:
@@ -121,12 +115,12 @@ class ChunkRunner:
         if not 0 < n <= self.chunk_size:
             raise ValueError(f"a chunk holds 1..{self.chunk_size} runs, got {n}")
         padded = np.concatenate([indices, np.full(self.chunk_size - n, indices[-1])])
-        on_devices = jax.device_put(jnp.asarray(padded, jnp.uint32), self.sharding)
-        put = lambda x: jax.device_put(x, self._replicated)
-        samples, metrics = self._fn(put(key0), on_devices, put(jnp.asarray(fault_free)),
-                                    jax.tree_util.tree_map(put, evaluation), self._gains)
-        host = lambda tree: jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], tree)
-        return ChunkResult(indices, host(samples), host(metrics))
+        # fixed dtypes (no weak types): every chunk matches the compiled signature
+        evaluation = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), evaluation)
+        outputs = self._devices(padded.astype(np.uint32), key0, np.asarray(fault_free, bool),
+                                evaluation, self._gains)
+        samples, metrics = gather(outputs, n)
+        return ChunkResult(indices, samples, metrics)
 
 
 def stack_gains(by_preset: list[GainSet]) -> GainSet:

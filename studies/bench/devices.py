@@ -1,5 +1,7 @@
 """Device-scaling worker: ``python -m studies.bench.devices`` in a subprocess whose XLA_FLAGS
-force N host devices; shards the batch over all local devices and prints one JSON line."""
+force N host devices; splits the batch over all local devices as the batch engine does (one
+single-device program per device, ``eabs_jax.batch.devices.DeviceMap``) and prints one JSON
+line."""
 from __future__ import annotations
 
 import argparse
@@ -18,29 +20,22 @@ def main() -> None:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    import numpy as np
-    from jax.sharding import NamedSharding, PartitionSpec as P
-
+    from eabs_jax.batch import DeviceMap, local_mesh
     from studies.bench.core import Setup, in_lanes
 
     s = Setup(gains_file=a.gains)
     n_dev = jax.local_device_count()
     if a.batch % n_dev:
         raise SystemExit(f"batch {a.batch} is not a multiple of {n_dev} devices")
-    # as the batch engine does: shard_map over the devices, lanes of vmap on each device
-    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("b",))
-    keys = jax.device_put(s.keys(a.batch), NamedSharding(mesh, P("b")))
-    per_device = jax.vmap(s.one_run(a.steps))
-    fn = jax.jit(jax.shard_map(in_lanes(per_device, a.lane or None), mesh=mesh, in_specs=P("b"),
-                               out_specs=P("b"), check_vma=False))
-    t0 = time.perf_counter()
-    compiled = fn.lower(keys).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(keys))
+    keys = s.keys(a.batch)
+    fn = DeviceMap(in_lanes(jax.vmap(s.one_run(a.steps)), a.lane or None), local_mesh(),
+                   a.batch)
+    compile_s = fn.compile(keys)
+    jax.block_until_ready(fn(keys))
     rates = []
     for _ in range(a.repeats):
         t0 = time.perf_counter()
-        jax.block_until_ready(compiled(keys))
+        jax.block_until_ready(fn(keys))
         rates.append(a.batch * a.steps / (time.perf_counter() - t0))
     print(json.dumps({"devices": n_dev, "steps_per_s": rates, "compile_s": compile_s,
                       "platform": jax.default_backend()}))
