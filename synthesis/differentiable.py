@@ -23,10 +23,12 @@ bounded below, so its minimiser ``x*(theta)`` is unique, strictly feasible (ever
 with a margin, so the independent certificate passes) and smooth in
 ``theta = (log eps, log r)``: ``dx*/dtheta = -(d2Phi/dx2)^-1 d2Phi/dx dtheta`` (implicit
 function theorem on the stationarity condition, exact to Newton's tolerance).  ``mu -> 0``
-recovers ``min tr P`` on the LMI set.  The minimiser is found by damped Newton in JAX from a
-strictly feasible start (the previous solution, or a cvxpy + Clarabel feasibility solve with
-a margin); if none exists the scalars are infeasible and :class:`SynthesisError` is raised
-(the tuner rejects the step).  Gains are recomputed from ``x`` in JAX
+recovers ``min tr P`` on the LMI set.  The minimiser is found by damped Newton from a
+strictly feasible start: the previous solution (warm, a few steps), or a cvxpy + Clarabel
+feasibility solve with a margin followed along the central path (``mu 10^k``, ``k = 4..0``:
+from that start, damped Newton at the final ``mu`` alone needs O((Phi(x0) - Phi*) / mu)
+steps, and for Theorem 2 stopped "inaccurate" after 200); if no feasible point exists the
+scalars are infeasible and :class:`SynthesisError` is raised (the tuner rejects the step).  Gains are recomputed from ``x`` in JAX
 (``Gamma_q = P^-1 Gbar_q``, unscaled to SI), so the chain rule reaches the simulation.
 """
 from __future__ import annotations
@@ -56,7 +58,8 @@ class LayerSpec:
     ``theorem``: ``theorem1`` (Observer 1, W1) or ``theorem2`` (Observer 2, W2/V2, f_a
     self-term ``rho``).  ``mu`` is the barrier weight, ``reg`` weighs the gain term,
     ``p_min`` the normalisation ``P >= p_min I``, ``decay`` the region's decay rate (1/s),
-    ``delta`` the strictness margin of every LMI.
+    ``delta`` the strictness margin of every LMI; ``continuation``: a cold solve follows the
+    central path through the barrier weights ``mu 10^k``, ``k = continuation..0``.
     """
 
     theorem: str = "theorem2"
@@ -66,6 +69,7 @@ class LayerSpec:
     p_min: float = 1e-3
     decay: float = 10.0
     delta: float = 1e-6
+    continuation: int = 4
 
     def validated(self) -> "LayerSpec":
         if self.theorem not in THEOREMS:
@@ -75,6 +79,9 @@ class LayerSpec:
                 raise ValueError(f"layer {name} must be > 0, got {getattr(self, name)}")
         if self.reg < 0 or self.decay < 0:
             raise ValueError("layer reg and decay must be >= 0")
+        if not (isinstance(self.continuation, int) and self.continuation >= 0):
+            raise ValueError(f"layer continuation must be an integer >= 0, got "
+                             f"{self.continuation!r}")
         return self
 
 
@@ -247,10 +254,11 @@ class RegularisedObserverSDP:
         th = jnp.asarray(theta)
         return [np.asarray(F) for F in fam0(th)], [np.asarray(A) for A in famA(th)]
 
-    def _barrier(self, x, F0s, As, order=2):
-        """Value, gradient and Hessian of Phi (value inf outside the interior)."""
+    def _barrier(self, x, F0s, As, order=2, mu=None):
+        """Value, gradient and Hessian of Phi (value inf outside the interior) at barrier
+        weight ``mu`` (default: the spec's)."""
         g0, H0 = self._compiled()[4:]
-        sp = self.spec
+        mu = self.spec.mu if mu is None else mu
         val = float(g0 @ x + 0.5 * x @ H0 @ x)
         g = g0 + H0 @ x
         H = H0.copy()
@@ -262,16 +270,16 @@ class RegularisedObserverSDP:
             except np.linalg.LinAlgError:
                 return np.inf, None, None, None
             chols.append(L)
-            val -= sp.mu * 2.0 * float(np.sum(np.log(np.diagonal(L, axis1=1, axis2=2))))
+            val -= mu * 2.0 * float(np.sum(np.log(np.diagonal(L, axis1=1, axis2=2))))
             if order == 0:
                 continue
             # T_j = L^-1 A_j L^-T; grad_j += mu tr(S^-1 A_j); hess_jk += mu <T_j, T_k>
             Am = np.moveaxis(A, -1, 1)                     # (k, n_x, m, m)
             Li = np.linalg.inv(L)[:, None]
             T = Li @ Am @ np.swapaxes(Li, -1, -2)
-            g += sp.mu * np.einsum("kjaa->j", T)
+            g += mu * np.einsum("kjaa->j", T)
             Tf = np.moveaxis(T.reshape(T.shape[0], T.shape[1], -1), 1, 0).reshape(T.shape[1], -1)
-            H += sp.mu * (Tf @ Tf.T)                       # a BLAS product, not a naive einsum
+            H += mu * (Tf @ Tf.T)                          # a BLAS product, not a naive einsum
         return val, g, H, chols
 
     def _cross(self, x, theta, F0s, As):
@@ -322,26 +330,20 @@ class RegularisedObserverSDP:
         F0s, As = self._affine(theta)
         feasible = lambda z: all(np.all(np.linalg.eigvalsh(-(F0 + A @ z)) > 0)
                                  for F0, A in zip(F0s, As))
-        if x0 is None or not feasible(np.asarray(x0)):
+        warm = x0 is not None and feasible(np.asarray(x0))
+        if not warm:
             x0 = self.feasible_start(theta)
         x = np.asarray(x0, float)
-        f, g, H, _ = self._barrier(x, F0s, As)
-        dec, it = np.inf, 0
-        for it in range(max_iter):
-            step = -np.linalg.solve(H, g)
-            dec = float(-g @ step)
-            if dec < tol * max(1.0, abs(f)):
-                break
-            t = 1.0
-            while t > 1e-14:
-                fn = self._barrier(x + t * step, F0s, As, order=0)[0]
-                if np.isfinite(fn) and fn <= f - 0.25 * t * dec:
-                    break
-                t *= 0.5
-            else:
-                break
-            x = x + t * step
-            f, g, H, _ = self._barrier(x, F0s, As)
+        # barrier continuation: damped Newton needs O((Phi(x0) - Phi*) / mu) steps from a
+        # start far from the minimiser, so solve for mu_k = mu * 10^k, k = K..0, each from the
+        # previous minimiser (a short central path); a warm start begins at the final mu
+        stages = [self.spec.mu] if warm else [self.spec.mu * 10.0**k
+                                               for k in range(self.spec.continuation, -1, -1)]
+        iterations = []
+        for k, mu in enumerate(stages):
+            last = k == len(stages) - 1       # earlier stages only need to be near their minimiser
+            x, f, g, H, dec, it = self._newton(x, F0s, As, mu, tol if last else 1e-8, max_iter)
+            iterations.append(it)
         dx = -np.linalg.solve(H, self._cross(x, theta, F0s, As))
         margin = min(float(np.linalg.eigvalsh(-(F0 + A @ x)).min()) for F0, A in zip(F0s, As))
         P, G = self.unpack(jnp.asarray(x))
@@ -351,7 +353,36 @@ class RegularisedObserverSDP:
         status = "optimal" if dec < 1e-9 * max(1.0, abs(f)) else "inaccurate"
         return LayerSolution(theta, x, dx, P, Gamma, np.asarray(W),
                              None if V is None else np.asarray(V), status, dec,
-                             {"iterations": it, "potential": f, "min_margin": margin})
+                             {"iterations": int(sum(iterations)), "stages": iterations,
+                              "potential": f, "min_margin": margin})
+
+    def _newton(self, x, F0s, As, mu, tol, max_iter):
+        """Damped Newton with Armijo backtracking on ``Phi`` at barrier weight ``mu``."""
+        f, g, H, _ = self._barrier(x, F0s, As, mu=mu)
+        dec, it, best, stalled = np.inf, 0, np.inf, 0
+        for it in range(1, max_iter + 1):
+            step = -np.linalg.solve(H, g)
+            dec = float(-g @ step)
+            scale = max(1.0, abs(f))
+            if dec < tol * scale:
+                break
+            # at rounding level the decrement stops falling quadratically (Theorem 2: it sits
+            # near 1e-16): stop after 3 steps that do not halve it
+            stalled = stalled + 1 if dec > 0.5 * best and dec < 1e-12 * scale else 0
+            best = min(best, dec)
+            if stalled >= 3:
+                break
+            t = 1.0
+            while t > 1e-14:
+                fn = self._barrier(x + t * step, F0s, As, order=0, mu=mu)[0]
+                if np.isfinite(fn) and fn <= f - 0.25 * t * dec:
+                    break
+                t *= 0.5
+            else:
+                break
+            x = x + t * step
+            f, g, H, _ = self._barrier(x, F0s, As, mu=mu)
+        return x, f, g, H, dec, it
 
     def si_gains(self, x):
         """SI gains from the flat solution (JAX, differentiable): W (8, n_xb, n_y), V or None."""

@@ -53,6 +53,8 @@ def _run(tmp_path, text):
     (("iterations = 2", "iterations = 0"), "iterations"),
     (("[initial]", "[lmi]\ntune = [\"eps\"]\n[initial]"), "scheme"),
     (("[initial]", "[lmi]\ntune = [\"gamma\"]\n[initial]"), "unknown or repeated"),
+    (("[initial]", "[lmi]\ntune = [\"eps\"]\nobserver = \"theorem3\"\n[initial]"),
+     "observer must be one of"),
     (("[initial]", "[guard]\nfa_guard = 0.9\n[initial]"), "fa_guard must be >= 1"),
     (("[initial]", "[guard]\nfa_guard = 1.05\nruns = 0\n[initial]"), "runs must be >= 1"),
     (("[initial]", "[guard]\nruns = 64\n[initial]"), "needs fa_guard"),
@@ -84,3 +86,24 @@ def test_tiny_tune_writes_its_files(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "false-alarm rate" in text and "iter   1" in text and "surrogate FA" in text
     assert "exact objective" in text and "guard floor J1" in text
+
+
+def test_heldout_table_shows_the_lmi_ablation_column():
+    from studies.tuning.driver import TABLE, table
+
+    def run(scale, **extra):
+        return {"thresholds": [scale, 2 * scale], "window": 0.5, "exact_loss": scale,
+                "surrogate_loss": scale, "exact": {k: scale for k, _, _ in TABLE}, **extra}
+
+    held = {"n_test": 4, "test_seed": 9,
+            "initial": run(1.0, floor=[0.5, 0.5], scalars={"eps": 4.56}),
+            "tuned": run(2.0, floor=[0.7, 0.7], scalars={"eps": 13.2}),
+            "tuned_evaluation_initial_gains": run(3.0, scalars={"eps": 4.56})}
+    lines = table(held).splitlines()
+    assert "initial gains" in lines[2] and "tuned J_th, t*" in lines[1]
+    floor = next(line for line in lines if line.startswith("guard floor J1")).split()
+    assert floor[-3:] == ["0.5", "0.7", "-"]          # the ablation has no floor of its own
+    eps = next(line for line in lines if line.startswith("LMI eps")).split()
+    assert eps[-3:] == ["4.56", "13.2", "4.56"]
+    del held["tuned_evaluation_initial_gains"]
+    assert "initial gains" not in table(held)

@@ -1,7 +1,8 @@
-"""Issue 6: the LMI scalars of the regularised Theorem 1 SDP (implicit differentiation) reach
-the simulation: derivatives of the SDP solution, of a gain functional and of the study loss
-through ``lax.scan`` against central differences of re-solved SDPs; infeasible scalars are
-reported, never accepted; the tuned gains artifact is re-certified from the file."""
+"""Issue 6: the LMI scalars of the regularised Theorem 1 and Theorem 2 SDPs (implicit
+differentiation) reach the simulation: derivatives of the SDP solution, of a gain functional
+and of the study loss through ``lax.scan`` against central differences of re-solved SDPs;
+infeasible scalars are reported, never accepted; the tuned gains artifact is re-certified
+from the file."""
 from functools import lru_cache
 
 import jax
@@ -15,10 +16,35 @@ from tuning_fixtures import PARAMS, TP0, gains, loss_fn, value_and_grads
 
 
 @lru_cache(maxsize=None)
-def layer():
-    M = scaled_model(PARAMS, "paper")
-    sdp = RegularisedObserverSDP(M, LayerSpec(theorem="theorem1"))
+def layer(theorem="theorem1"):
+    """The layer of ``theorem`` and its (cold) solution at eps = 4.56, the default disk."""
+    sdp = RegularisedObserverSDP(scaled_model(PARAMS, "paper"), LayerSpec(theorem=theorem))
     return sdp, sdp.solve(default_theta(4.56))
+
+
+def _gradient_vs_central_differences(f, theta, h=1e-4):
+    """(reverse-mode gradient, central differences) of ``f`` at ``theta`` (2,)."""
+    theta = jnp.asarray(theta)
+    g = np.asarray(jax.grad(f)(theta))
+    fd = []
+    for j in range(2):
+        e = np.zeros(2); e[j] = h
+        fd.append((float(f(theta + e)) - float(f(theta - e))) / (2 * h))
+    return g, np.array(fd)
+
+
+def _loss_gradient_vs_central_differences(sdp, sol, h=1e-3):
+    """d(study loss)/d(log eps) with the layer's gains in the simulation: reverse mode
+    through ``lax.scan`` and the implicit SDP derivative, and central differences that
+    re-solve the SDP at eps (1 +- h); also the loss itself."""
+    tuned = TunedObserver(sdp, gains(), ("eps",), sol.theta)
+    assert tuned.check(tuned.initial()) is None
+    th0 = jnp.asarray(tuned.initial())
+    g0, pullback = jax.vjp(tuned.gains, th0)
+    loss0, (_, d_gains) = value_and_grads()(TP0, g0)
+    grad = float(pullback(d_gains)[0][0])
+    loss = lambda th: float(loss_fn()(TP0, tuned.gains(th)))
+    return grad, (loss(th0 + h) - loss(th0 - h)) / (2 * h), float(loss0)
 
 
 def test_solution_is_certified():
@@ -33,30 +59,15 @@ def test_gain_functional_gradient_matches_central_differences():
     gains = sdp.gains_fn()
     C = jnp.asarray(np.random.default_rng(0).normal(size=sol.W.shape))
     f = lambda th: jnp.sum((gains(th)[0] / 1e3) ** 2) + jnp.sum(C * gains(th)[0]) / 1e3
-    theta = jnp.asarray(sol.theta)
-    g = np.asarray(jax.grad(f)(theta))
-    h = 1e-4
-    for j in range(2):
-        e = np.zeros(2); e[j] = h
-        fd = (float(f(theta + e)) - float(f(theta - e))) / (2 * h)
-        assert abs(g[j] - fd) <= 1e-4 * abs(fd), (j, g[j], fd)
+    g, fd = _gradient_vs_central_differences(f, sol.theta)
+    assert np.all(np.abs(g - fd) <= 1e-4 * np.abs(fd)), (g, fd)
 
 
 def test_study_loss_gradient_in_log_eps_through_the_simulation_matches_central_differences():
-    """d(loss of a batch simulated with Observer 1 from the layer)/d(log eps): reverse mode
-    through ``lax.scan`` and the implicit SDP derivative vs central differences that re-solve
-    the SDP at eps (1 +- h).  The ``paper`` scheme puts Observer 1's output residual in J1."""
-    sdp, sol = layer()
-    tuned = TunedObserver(sdp, gains(), ("eps",), sol.theta)
-    th0 = jnp.asarray(tuned.initial())
-    g0, pullback = jax.vjp(tuned.gains, th0)
-    loss0, (_, d_gains) = value_and_grads()(TP0, g0)
-    grad = float(pullback(d_gains)[0][0])
-    loss = lambda th: float(loss_fn()(TP0, tuned.gains(th)))
-    h = 1e-3
-    fd = (loss(th0 + h) - loss(th0 - h)) / (2 * h)
+    """Observer 1 from the layer: the ``paper`` scheme puts its output residual in J1."""
+    grad, fd, loss0 = _loss_gradient_vs_central_differences(*layer())
     assert abs(grad - fd) <= 1e-4 * abs(fd), (grad, fd)
-    assert abs(fd) > 1e-7 * float(loss0)        # the loss does depend on eps
+    assert abs(fd) > 1e-7 * loss0        # the loss does depend on eps
 
 
 def test_infeasible_scalars_are_reported_not_accepted():
@@ -82,3 +93,28 @@ def test_tuned_gains_artifact_is_recertified_from_the_file(tmp_path):
     cert = _certify_artifact(tmp_path / "gains.npz", PARAMS, design)
     assert cert["passed"] and cert["theorem1_recertified_from_file"], cert
     assert np.allclose(obs.W, sol.W)
+
+
+def test_theorem2_layer_converges_and_its_gains_differentiate():
+    """Observer 2 (W2, V2): a cold solve follows the central path (barrier weights mu 10^k)
+    to Newton's optimum (without it Newton stopped 'inaccurate' after 200 damped steps), the
+    solution passes the independent certificate, and d(gain functional)/d(log eps, log r)
+    matches central differences of warm re-solves."""
+    sdp, sol = layer("theorem2")
+    assert sol.status == "optimal" and len(sol.info["stages"]) == 5, sol.info
+    assert sol.info["min_margin"] > 0
+    cert = certify(sdp, sol)
+    assert cert.passed, cert.failures
+    fn = sdp.gains_fn()
+    rng = np.random.default_rng(1)
+    C, D = (jnp.asarray(rng.normal(size=a.shape)) for a in (sol.W, sol.V))
+    f = lambda th: jnp.sum(C * fn(th)[0]) / 1e3 + jnp.sum(D * fn(th)[1])
+    g, fd = _gradient_vs_central_differences(f, sol.theta)
+    assert np.all(np.abs(g - fd) <= 1e-3 * np.abs(fd)), (g, fd)
+
+
+def test_theorem2_scalars_reach_the_study_loss_through_the_simulation():
+    """Observer 2 from the Theorem 2 layer: its e_y is J2 of the ``paper`` scheme."""
+    grad, fd, loss0 = _loss_gradient_vs_central_differences(*layer("theorem2"))
+    assert abs(grad - fd) <= 1e-3 * abs(fd), (grad, fd)
+    assert abs(fd) > 1e-7 * loss0

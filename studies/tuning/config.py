@@ -9,8 +9,10 @@ from eabs_jax.tuning import LossWeights, SurrogateConfig
 from studies.toml_files import read_toml
 
 OPTIMIZERS = ("adam",)
-#: LMI scalars the differentiable Theorem 1 layer can tune (synthesis.differentiable.SCALARS).
+#: LMI scalars the differentiable observer layers can tune (synthesis.differentiable.SCALARS).
 LMI_SCALARS = ("eps", "radius")
+#: Observers with a differentiable layer (synthesis.differentiable.THEOREMS).
+LMI_OBSERVERS = ("theorem1", "theorem2")
 
 
 @dataclass(frozen=True)
@@ -63,15 +65,20 @@ class GuardSection:
 
 @dataclass(frozen=True)
 class LmiSection:
-    """LMI scalars of Observer 1 (Theorem 1, eq. (18)) tuned through the differentiable layer.
+    """LMI scalars of one observer tuned through the differentiable layer.
 
-    ``tune`` empty: the gains are the fixed ``design_gains`` ones.  Otherwise Observer 1's gains
-    come from the barrier-regularised Theorem 1 SDP (``synthesis.differentiable``) at
+    ``tune`` empty: the gains are the fixed ``design_gains`` ones.  Otherwise the gains of
+    ``observer`` come from its barrier-regularised SDP (``synthesis.differentiable``) at
     ``eps`` and disk ``radius`` (decay ``decay`` 1/s), the named scalars are tuned in log space,
     and an infeasible / uncertified step is halved up to ``max_shrink`` times, then dropped.
+    ``observer = "theorem1"``: Observer 1 (W1, eq. (18)) in the Theorem 3 design; its residual
+    reaches J only in the ``paper`` scheme.  ``"theorem2"``: Observer 2 (W2, V2, eq. (25)) in
+    the Theorem 2 design (observer and controller designed apart, as Theorem 2 assumes); it
+    feeds J in both schemes.
     """
 
     tune: tuple = ()
+    observer: str = "theorem1"
     eps: float = 4.56
     radius: float = 800.0         # 1/s, the default observer disk
     decay: float = 10.0           # 1/s
@@ -213,13 +220,16 @@ def _parse_lmi(m: dict, study: StudySection) -> LmiSection:
     if bad:
         raise ValueError(f"[lmi] tune: unknown or repeated scalar(s) {bad}; known: {LMI_SCALARS}")
     m["tune"] = tuple(tune)
+    if m.get("observer", "theorem1") not in LMI_OBSERVERS:
+        raise ValueError(f"[lmi] observer must be one of {LMI_OBSERVERS}, got "
+                         f"{m['observer']!r}")
     for key in ("eps", "radius", "decay"):
         if key in m:
             m[key] = _num("lmi", key, m[key], float, 0.0, open_low=key != "decay")
     if "max_shrink" in m:
         m["max_shrink"] = _num("lmi", "max_shrink", m["max_shrink"], int, 0)
     lmi = LmiSection(**m)
-    if lmi.tune and study.scheme != "paper":
+    if lmi.tune and lmi.observer == "theorem1" and study.scheme != "paper":
         raise ValueError(f"[lmi] tune = {list(lmi.tune)} tunes Observer 1 (Theorem 1), whose "
                          "residual enters J only with [study] scheme = \"paper\" (got "
                          f"{study.scheme!r}): the loss would not depend on the scalars")

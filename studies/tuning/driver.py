@@ -22,28 +22,34 @@ def _keys(seed: int, tag: int, n: int):
     return jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), tag), n)
 
 
-def _certify_artifact(path, params, design) -> dict:
-    """Reload the written artifact and re-run the independent Theorem 1 check
-    (:mod:`synthesis.certificate` via ``certify_theorem1``) on the W1 read from the file; the
-    other pieces report the certificate their synthesis computed (``passed`` of each)."""
+def _certify_artifact(path, params, design, observer: str = "theorem1") -> dict:
+    """Reload the written artifact and re-run the independent check (:mod:`synthesis.certificate`
+    via ``certify_theorem1`` / ``certify_theorem2``) of the ``observer`` whose gains tuning may
+    have changed, on the gains read from the file; the other pieces report the certificate
+    their synthesis computed (``passed`` of each)."""
     from synthesis import load_gains
     from synthesis.artifact import summarize_parts
     from synthesis.scaling import scaled_model
-    from synthesis.theorem1 import certify_theorem1
 
     gains, meta = load_gains(path, params=params, factorization=design.factorization)
-    t1 = design.parts["theorem1"]
-    cert = certify_theorem1(scaled_model(params, design.factorization), np.asarray(gains.W1),
-                            t1.P, t1.eps, t1.region, R=t1.R)
+    part, M = design.parts[observer], scaled_model(params, design.factorization)
+    if observer == "theorem1":
+        from synthesis.theorem1 import certify_theorem1
+        cert = certify_theorem1(M, np.asarray(gains.W1), part.P, part.eps, part.region, R=part.R)
+    else:
+        from synthesis.theorem2 import certify_theorem2
+        cert = certify_theorem2(M, np.asarray(gains.W2), np.asarray(gains.V2), part.P, part.eps,
+                                part.region, float(gains.rho), R=part.R)
     parts = {k: bool(v.get("certified", False)) for k, v in summarize_parts(design).items()}
     return {"artifact": str(path), "content_hash": meta["content_hash"],
-            "theorem1_recertified_from_file": bool(cert.passed),
-            "theorem1_lmi_margin": float(cert.lmi_margin), "failures": list(cert.failures),
+            f"{observer}_recertified_from_file": bool(cert.passed),
+            f"{observer}_lmi_margin": float(cert.lmi_margin), "failures": list(cert.failures),
             "parts_certified": parts, "passed": bool(cert.passed) and all(parts.values())}
 
 
-def _observer1_layer(config: TuneConfig, params, gains):
-    """The Theorem 1 layer as the tuner's scalar synthesis (None when ``[lmi] tune`` is empty)."""
+def _observer_layer(config: TuneConfig, params, gains):
+    """The ``[lmi] observer`` layer as the tuner's scalar synthesis (None when ``[lmi] tune``
+    is empty)."""
     lmi = config.lmi
     if not lmi.tune:
         return None
@@ -53,33 +59,37 @@ def _observer1_layer(config: TuneConfig, params, gains):
     from synthesis.scaling import scaled_model
 
     sdp = RegularisedObserverSDP(scaled_model(params, "paper"),
-                                 LayerSpec(theorem="theorem1", decay=lmi.decay))
+                                 LayerSpec(theorem=lmi.observer, decay=lmi.decay,
+                                           rho=float(gains.rho)))
     theta0 = default_theta(lmi.eps, Region(lmi.radius, lmi.decay))
     return TunedObserver(sdp, gains, lmi.tune, theta0)
 
 
 def _write_gains(out, params, design, layer, theta, certificate_log):
-    """Gains artifact of the tuned design (Observer 1 from the layer at ``theta`` when LMI
-    scalars were tuned), re-certified from the file."""
+    """Gains artifact of the tuned design (the layer's observer at ``theta`` when LMI scalars
+    were tuned), re-certified from the file."""
     from synthesis import save_gains
     from synthesis.design import DesignResult
 
+    observer = "theorem1" if layer is None else layer.sdp.spec.theorem
     if layer is None:
         extra = {"tuning": "thresholds and t* only; gains unchanged by tuning"}
     else:
         obs = layer.observer_result(theta)
-        design = DesignResult(design.gains._replace(W1=jnp.asarray(obs.W)), design.factorization,
-                              design.design, design.fa_update, {**design.parts, "theorem1": obs},
-                              dict(design.times))
-        extra = {"tuning": f"Observer 1 from the differentiable Theorem 1 layer, tuned scalars "
+        gains = (design.gains._replace(W1=jnp.asarray(obs.W)) if observer == "theorem1" else
+                 design.gains._replace(W2=jnp.asarray(obs.W), V2=jnp.asarray(obs.V)))
+        design = DesignResult(gains, design.factorization, design.design, design.fa_update,
+                              {**design.parts, observer: obs}, dict(design.times))
+        which = "Observer 1 (Theorem 1)" if observer == "theorem1" else "Observer 2 (Theorem 2)"
+        extra = {"tuning": f"{which} from the differentiable layer, tuned scalars "
                            f"{list(layer.names)}", "lmi_scalars": {"eps": obs.eps,
                                                                     "radius": obs.region.radius}}
     save_gains(out / "gains.npz", design, params, extra=extra)
-    certificate = _certify_artifact(out / "gains.npz", params, design)
+    certificate = _certify_artifact(out / "gains.npz", params, design, observer)
     certificate_log(f"gains certificate: {'PASSED' if certificate['passed'] else 'FAILED'} "
-                    f"(Theorem 1 re-certified from {out / 'gains.npz'}: "
-                    f"{certificate['theorem1_recertified_from_file']}, margin "
-                    f"{certificate['theorem1_lmi_margin']:.3g}, parts "
+                    f"({observer} re-certified from {out / 'gains.npz'}: "
+                    f"{certificate[observer + '_recertified_from_file']}, margin "
+                    f"{certificate[observer + '_lmi_margin']:.3g}, parts "
                     f"{certificate['parts_certified']})")
     return certificate
 
@@ -121,9 +131,14 @@ def run_tuning(config: TuneConfig, out: Path, log=print) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     params = make_params()
-    log("synthesising gains (paper factorisation, Theorem 1 + controller + Theorem 3) ...")
-    design = design_gains(params, "paper", "theorem3")
-    layer = _observer1_layer(config, params, design.gains)
+    # Theorem 2 assumes observer and controller designed apart: its layer replaces Observer 2
+    # of the Theorem 2 design; Observer 1 (Theorem 1) is the same in both designs
+    tune_observer2 = bool(config.lmi.tune) and config.lmi.observer == "theorem2"
+    design_name = "theorem2" if tune_observer2 else "theorem3"
+    log(f"synthesising gains (paper factorisation, Theorem 1 + controller + "
+        f"{'Theorem 2' if tune_observer2 else 'Theorem 3'}) ...")
+    design = design_gains(params, "paper", design_name)
+    layer = _observer_layer(config, params, design.gains)
     theta0 = None
     gains0 = design.gains
     if layer is not None:
@@ -133,8 +148,9 @@ def run_tuning(config: TuneConfig, out: Path, log=print) -> dict:
             raise ValueError(f"[lmi] initial scalars eps = {config.lmi.eps}, radius = "
                              f"{config.lmi.radius}: {why}")
         gains0 = layer.gains(jnp.asarray(theta0))
-        log(f"Observer 1 from the Theorem 1 layer at eps = {config.lmi.eps}, radius = "
-            f"{config.lmi.radius}; tuning {list(layer.names)}")
+        which = "Observer 2 from the Theorem 2" if tune_observer2 else "Observer 1 from the Theorem 1"
+        log(f"{which} layer at eps = {config.lmi.eps}, radius = {config.lmi.radius}; tuning "
+            f"{list(layer.names)}")
 
     n_steps = int(round(s.t_final / s.dt))
     loop = LoopConfig(window_capacity=int(s.window_max / s.dt) + 2, checkpoint=s.checkpoint,
@@ -191,7 +207,10 @@ def run_tuning(config: TuneConfig, out: Path, log=print) -> dict:
     test_objective = objective(s.test_seed, s.n_test)
     test = jax.jit(lambda tp, g: test_objective(tp, gains=g))
     heldout = {}
-    for name, tp, g in (("initial", tp0, gains0), ("tuned", best, gains_t)):
+    runs = [("initial", tp0, gains0), ("tuned", best, gains_t)]
+    if layer is not None:   # ablation: the tuned thresholds and t* with the initial gains
+        runs.append(("tuned_evaluation_initial_gains", best, gains0))
+    for name, tp, g in runs:
         loss, (soft, hard) = test(tp, g)
         heldout[name] = {"surrogate_loss": float(loss),
                          "exact_loss": exact_objective(hard, config.loss),
@@ -199,6 +218,10 @@ def run_tuning(config: TuneConfig, out: Path, log=print) -> dict:
                          "surrogate": {k: float(v) for k, v in soft._asdict().items()}}
     heldout["initial"].update(initial)
     heldout["tuned"].update(tuned)
+    if layer is not None:
+        heldout["tuned_evaluation_initial_gains"].update(
+            {k: v for k, v in tuned.items() if k not in ("scalars", "floor")},
+            scalars=initial["scalars"])
     heldout["test_seed"], heldout["n_test"] = s.test_seed, s.n_test
 
     (out / "tuned.json").write_text(json.dumps(
@@ -212,24 +235,41 @@ def run_tuning(config: TuneConfig, out: Path, log=print) -> dict:
             "history": history}
 
 
+#: Held-out columns of the table: (key in heldout.json, header).
+COLUMNS = (("initial", "initial"), ("tuned", "tuned"),
+           ("tuned_evaluation_initial_gains", "initial gains"))
+
+
 def table(heldout: dict) -> str:
-    i, t = heldout["initial"], heldout["tuned"]
+    cols = [(k, h) for k, h in COLUMNS if k in heldout]
+    runs = [heldout[k] for k, _ in cols]
+    def cells(fmt, get):
+        """One row's cells; '-' where a column lacks the entry (the ablation has no floor)."""
+        out = []
+        for r in runs:
+            try:
+                out.append(f"{fmt.format(get(r)):>14s}")
+            except KeyError:
+                out.append(f"{'-':>14s}")
+        return " ".join(out)
+
     rows = [f"held-out ({heldout['n_test']} scenarios, seed {heldout['test_seed']}), exact metrics",
-            f"{'':24s} {'initial':>12s} {'tuned':>12s}",
-            f"{'J1_th':24s} {i['thresholds'][0]:12.4g} {t['thresholds'][0]:12.4g}",
-            f"{'J2_th':24s} {i['thresholds'][1]:12.4g} {t['thresholds'][1]:12.4g}",
-            f"{'t* (s)':24s} {i['window']:12.4f} {t['window']:12.4f}"]
-    if "floor" in t:
+            f"{'':24s} " + " ".join(f"{h:>14s}" for _, h in cols)]
+    if len(cols) == 3:      # the ablation: tuned J_th and t* with the initial gains
+        rows.insert(1, f"{'':24s} {'':>14s} {'':>14s} {'tuned J_th, t*':>14s}")
+    rows += [f"{'J1_th':24s} " + cells("{:.4g}", lambda r: r["thresholds"][0]),
+             f"{'J2_th':24s} " + cells("{:.4g}", lambda r: r["thresholds"][1]),
+             f"{'t* (s)':24s} " + cells("{:.4f}", lambda r: r["window"])]
+    if "floor" in heldout["tuned"]:
         for k in (0, 1):
-            rows.append(f"{f'guard floor J{k + 1}':24s} {i['floor'][k]:12.4g} "
-                        f"{t['floor'][k]:12.4g}")
-    for name in t.get("scalars", {}):
-        rows.append(f"{'LMI ' + name:24s} {i['scalars'][name]:12.4g} {t['scalars'][name]:12.4g}")
+            rows.append(f"{f'guard floor J{k + 1}':24s} " + cells("{:.4g}", lambda r: r["floor"][k]))
+    for name in heldout["tuned"].get("scalars", {}):
+        rows.append(f"{'LMI ' + name:24s} " + cells("{:.4g}", lambda r: r["scalars"][name]))
     for key, label, unit in TABLE:
         lab = f"{label} ({unit})" if unit else label
-        rows.append(f"{lab:24s} {i['exact'][key]:12.4f} {t['exact'][key]:12.4f}")
-    rows.append(f"{'exact objective':24s} {i['exact_loss']:12.4f} {t['exact_loss']:12.4f}")
-    rows.append(f"{'surrogate loss':24s} {i['surrogate_loss']:12.4f} {t['surrogate_loss']:12.4f}")
+        rows.append(f"{lab:24s} " + cells("{:.4f}", lambda r: r["exact"][key]))
+    rows.append(f"{'exact objective':24s} " + cells("{:.4f}", lambda r: r["exact_loss"]))
+    rows.append(f"{'surrogate loss':24s} " + cells("{:.4f}", lambda r: r["surrogate_loss"]))
     return "\n".join(rows)
 
 
