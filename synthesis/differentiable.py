@@ -200,33 +200,6 @@ class RegularisedObserverSDP:
 
         return jax.vmap(one)(A0, E0, G)
 
-    def potential(self, x, theta):
-        """``Phi(x; theta)`` (+inf outside the interior; Cholesky decides)."""
-        sp = self.spec
-        P, G = self.unpack(x)
-        eps, r = jnp.exp(theta[0]), jnp.exp(theta[1])
-        L, D, Dc = self._vertex_mats(P, G, eps, r)
-        blocks = [L, D] + ([Dc] if sp.decay > 0 else []) + [(P - sp.p_min * jnp.eye(self.n))[None]]
-        val = jnp.trace(P) / sp.p_min + sp.reg / sp.p_min**2 * jnp.sum(G**2)
-        bad = jnp.zeros((), bool)
-        for i, F in enumerate(blocks):
-            S = F if i == len(blocks) - 1 else -F      # S must be positive definite
-            c = jnp.linalg.cholesky(S)
-            d = jnp.diagonal(c, axis1=-2, axis2=-1)
-            bad = bad | jnp.any(~jnp.isfinite(d)) | jnp.any(d <= 0)
-            val = val - sp.mu * 2.0 * jnp.sum(jnp.log(jnp.where(d > 0, d, 1.0)))
-        return jnp.where(bad, jnp.inf, val)
-
-    def min_margin(self, x, theta):
-        """Smallest eigenvalue of every ``-F_i`` (> 0: strictly feasible)."""
-        P, G = self.unpack(x)
-        L, D, Dc = self._vertex_mats(P, G, jnp.exp(theta[0]), jnp.exp(theta[1]))
-        eigs = [jnp.min(jnp.linalg.eigvalsh(-L)), jnp.min(jnp.linalg.eigvalsh(-D)),
-                jnp.min(jnp.linalg.eigvalsh(P - self.spec.p_min * jnp.eye(self.n)))]
-        if self.spec.decay > 0:
-            eigs.append(jnp.min(jnp.linalg.eigvalsh(-Dc)))
-        return jnp.min(jnp.stack(eigs))
-
     def _families(self, x, theta):
         """Stacks ``F`` (k, m, m) of the constraint matrices (each must be negative definite)."""
         P, G = self.unpack(x)

@@ -41,6 +41,7 @@ import numpy as np
 
 from eabs_jax.params import Params
 from eabs_jax.ts import disturbance_matrices, input_matrix, ts_model
+from eabs_jax.verify.linalg import max_eigenvalue, positive_definite
 
 THETA_FIELDS = ("A", "B", "E", "D")
 
@@ -216,13 +217,15 @@ def vertex_lmis(d: LMIData, delta, active) -> list:
 
 
 def lmi_holds(L, margin: float):
-    """``L <= -margin I`` for every matrix of the batch ``L`` (Cholesky of ``-L - margin I``)."""
-    c = jnp.linalg.cholesky(-L - margin * jnp.eye(L.shape[-1]))
-    return jnp.all(jnp.isfinite(c), axis=(-2, -1))
+    """``L <= -margin I`` for every matrix of the batch ``L``: ``-L - margin I`` positive
+    definite (the pivots of its Cholesky / LDL^T elimination; no LAPACK call, see
+    :mod:`eabs_jax.verify.linalg`)."""
+    return positive_definite(-L - margin * jnp.eye(L.shape[-1]))
 
 
 def lmi_max_eig(L):
-    return jnp.linalg.eigvalsh(L)[..., -1]
+    """Largest eigenvalue of each matrix of the batch ``L`` (bisection, no LAPACK call)."""
+    return max_eigenvalue(L)
 
 
 def vertex_max_eigs(d: LMIData, p: Params, sc: Scaling, factorization: str, theta0):
