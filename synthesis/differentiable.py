@@ -28,8 +28,9 @@ strictly feasible start: the previous solution (warm, a few steps), or a cvxpy +
 feasibility solve with a margin followed along the central path (``mu 10^k``, ``k = 4..0``:
 from that start, damped Newton at the final ``mu`` alone needs O((Phi(x0) - Phi*) / mu)
 steps, and for Theorem 2 stopped "inaccurate" after 200); if no feasible point exists the
-scalars are infeasible and :class:`SynthesisError` is raised (the tuner rejects the step).  Gains are recomputed from ``x`` in JAX
-(``Gamma_q = P^-1 Gbar_q``, unscaled to SI), so the chain rule reaches the simulation.
+scalars are infeasible and :class:`SynthesisError` is raised (the tuner rejects the step).
+Gains are recomputed from ``x`` in JAX (``Gamma_q = P^-1 Gbar_q``, unscaled to SI), so the
+chain rule reaches the simulation.
 """
 from __future__ import annotations
 

@@ -8,6 +8,7 @@ from functools import lru_cache
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from synthesis.differentiable import (LayerSpec, RegularisedObserverSDP, TunedObserver, certify,
                                       default_theta)
@@ -78,21 +79,23 @@ def test_infeasible_scalars_are_reported_not_accepted():
     assert why is not None and "floor" in why
 
 
-def test_tuned_gains_artifact_is_recertified_from_the_file(tmp_path):
-    from synthesis.design import DesignResult
-    from studies.tuning.driver import _certify_artifact
-    from synthesis import save_gains
+@pytest.mark.parametrize("theorem", ["theorem1", "theorem2"])
+def test_tuned_gains_artifact_is_recertified_from_the_file(tmp_path, theorem):
+    """The tuner's artifact path: the layer's gains written into the design's GainSet, saved,
+    reloaded, and the tuned observer's LMIs re-checked on the gains read from the file."""
+    from studies.tuning.driver import _write_gains
+    from synthesis.design import design_gains
 
-    sdp, sol = layer()
-    base = gains()
-    tuned = TunedObserver(sdp, base, ("eps", "radius"), sol.theta)
-    obs = tuned.observer_result(tuned.initial())
-    design = DesignResult(base._replace(W1=jnp.asarray(obs.W)), "paper", "theorem3", "paper",
-                          {"theorem1": obs})
-    save_gains(tmp_path / "gains.npz", design, PARAMS)
-    cert = _certify_artifact(tmp_path / "gains.npz", PARAMS, design)
-    assert cert["passed"] and cert["theorem1_recertified_from_file"], cert
-    assert np.allclose(obs.W, sol.W)
+    sdp, sol = layer(theorem)
+    design = design_gains(PARAMS, "paper", "theorem3" if theorem == "theorem1" else "theorem2")
+    tuned = TunedObserver(sdp, design.gains, ("eps", "radius"), sol.theta)
+    log = []
+    cert = _write_gains(tmp_path, PARAMS, design, tuned, tuned.initial(), log.append)
+    assert cert["passed"] and cert[f"{theorem}_recertified_from_file"], cert
+    assert theorem in log[0]
+    from synthesis import load_gains
+    written, _ = load_gains(tmp_path / "gains.npz", params=PARAMS, factorization="paper")
+    assert np.allclose(written.W1 if theorem == "theorem1" else written.W2, sol.W)
 
 
 def test_theorem2_layer_converges_and_its_gains_differentiate():

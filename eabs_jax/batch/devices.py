@@ -12,6 +12,7 @@ so a cache directory should make the extra ones cache hits).
 """
 from __future__ import annotations
 
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import jax
@@ -55,7 +56,6 @@ class DeviceMap:
     def compile(self, batched, *shared) -> float:
         """Compile for every device (once; the first call does it); returns the seconds taken.
         The arguments fix the signature: later calls must have the same shapes and dtypes."""
-        import time
         if self._compiled is not None:
             return 0.0
         start = time.perf_counter()

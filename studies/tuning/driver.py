@@ -18,6 +18,10 @@ TABLE = (("false_alarm", "false-alarm rate", ""), ("missed", "missed-detection r
          ("fs_error", "fs rel. sq. error", ""), ("fa_error", "fa rel. sq. error", ""))
 
 
+#: The observer each ``[lmi] observer`` layer designs.
+OBSERVERS = {"theorem1": "Observer 1 (Theorem 1)", "theorem2": "Observer 2 (Theorem 2)"}
+
+
 def _keys(seed: int, tag: int, n: int):
     return jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), tag), n)
 
@@ -80,8 +84,7 @@ def _write_gains(out, params, design, layer, theta, certificate_log):
                  design.gains._replace(W2=jnp.asarray(obs.W), V2=jnp.asarray(obs.V)))
         design = DesignResult(gains, design.factorization, design.design, design.fa_update,
                               {**design.parts, observer: obs}, dict(design.times))
-        which = "Observer 1 (Theorem 1)" if observer == "theorem1" else "Observer 2 (Theorem 2)"
-        extra = {"tuning": f"{which} from the differentiable layer, tuned scalars "
+        extra = {"tuning": f"{OBSERVERS[observer]} from the differentiable layer, tuned scalars "
                            f"{list(layer.names)}", "lmi_scalars": {"eps": obs.eps,
                                                                     "radius": obs.region.radius}}
     save_gains(out / "gains.npz", design, params, extra=extra)
@@ -148,9 +151,8 @@ def run_tuning(config: TuneConfig, out: Path, log=print) -> dict:
             raise ValueError(f"[lmi] initial scalars eps = {config.lmi.eps}, radius = "
                              f"{config.lmi.radius}: {why}")
         gains0 = layer.gains(jnp.asarray(theta0))
-        which = "Observer 2 from the Theorem 2" if tune_observer2 else "Observer 1 from the Theorem 1"
-        log(f"{which} layer at eps = {config.lmi.eps}, radius = {config.lmi.radius}; tuning "
-            f"{list(layer.names)}")
+        log(f"{OBSERVERS[config.lmi.observer]} from its layer at eps = {config.lmi.eps}, "
+            f"radius = {config.lmi.radius}; tuning {list(layer.names)}")
 
     n_steps = int(round(s.t_final / s.dt))
     loop = LoopConfig(window_capacity=int(s.window_max / s.dt) + 2, checkpoint=s.checkpoint,
@@ -262,7 +264,8 @@ def table(heldout: dict) -> str:
              f"{'t* (s)':24s} " + cells("{:.4f}", lambda r: r["window"])]
     if "floor" in heldout["tuned"]:
         for k in (0, 1):
-            rows.append(f"{f'guard floor J{k + 1}':24s} " + cells("{:.4g}", lambda r: r["floor"][k]))
+            rows.append(f"{f'guard floor J{k + 1}':24s} "
+                        + cells("{:.4g}", lambda r: r["floor"][k]))
     for name in heldout["tuned"].get("scalars", {}):
         rows.append(f"{'LMI ' + name:24s} " + cells("{:.4g}", lambda r: r["scalars"][name]))
     for key, label, unit in TABLE:
