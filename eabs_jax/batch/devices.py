@@ -40,8 +40,7 @@ class DeviceMap:
             raise ValueError(f"batch size {size} is not a multiple of {mesh.devices.size} "
                              "devices")
         self.size = size
-        self.sharding = NamedSharding(mesh, P(mesh.axis_names[0]))
-        by_device = self.sharding.devices_indices_map((size,))
+        by_device = NamedSharding(mesh, P(mesh.axis_names[0])).devices_indices_map((size,))
         #: (slice of the batch, device), in batch order
         self.blocks = sorted(((slice(*index[0].indices(size)), device)
                               for device, index in by_device.items()), key=lambda b: b[0].start)

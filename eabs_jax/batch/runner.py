@@ -104,7 +104,6 @@ class ChunkRunner:
             return jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), out)
 
         self._devices = DeviceMap(local, self.mesh, self.chunk_size)
-        self.sharding = self._devices.sharding
         self._gains = gains
 
     def run(self, key0, indices, evaluation: Evaluation, fault_free: bool = False

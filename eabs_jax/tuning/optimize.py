@@ -1,8 +1,9 @@
 """Batches of recorded runs and the optax loop over thresholds, window and LMI scalars (issue 6).
 
 The thresholds and t* are optimised in log space (``log [J1_th, J2_th, t*]``), t* projected
-into ``[2 dt, window_max]`` after every step (:func:`project_window`).  Gradients flow through ``simulate_jit`` (reverse mode
-through its ``lax.scan``); J depends on t* through the interpolating ring buffer.
+into ``[2 dt, window_max]`` after every step (:func:`project_window`).  Gradients flow
+through ``simulate_jit`` (reverse mode through its ``lax.scan``); J depends on t* through the
+interpolating ring buffer.
 
 Optionally the LMI scalars of an observer synthesis (log eps, log disk radius) are tuned too,
 through a :class:`ScalarSynthesis` (gains recomputed from the SDP solution in JAX, so the

@@ -18,9 +18,11 @@ for an affine map.  Per parameter sample only ``theta(p)`` is computed in JAX
 (``eabs_jax.ts.ts_model``, scaled as ``synthesis.scaling``), restricted to the entries that the
 sampled parameters actually move.
 
-Verdict and speed: ``L <= -margin I`` iff ``-L - margin I`` has a Cholesky factor, so the
-verdict is one small Cholesky per vertex LMI (NaN = fails); the largest eigenvalue
-(``eigvalsh``, ~10x dearer) is computed only when asked for.  ``L <= -margin`` with ``P > 0``
+Verdict and speed: ``L <= -margin I`` iff ``-L - margin I`` is positive definite, decided
+by the pivots of its LDL^T elimination (the squared diagonal of its Cholesky factor; NaN =
+fails); the largest eigenvalue (bisection on the same test, 64x dearer) is computed only when
+asked for.  Neither calls LAPACK: two batched LAPACK calls in one XLA:CPU program can
+deadlock its thread pool (:mod:`eabs_jax.verify.linalg`).  ``L <= -margin`` with ``P > 0``
 implies every vertex error matrix is Hurwitz (its top-left block is ``He(P X) + Cz'Cz < 0``).
 The batch is one compiled function applied to fixed-size chunks (compiled once, ahead of
 time), so a 1e5-sample check is a few dispatches, not thousands.

@@ -5,7 +5,7 @@
 Synthesises the default design (Theorem 1 + Theorem 3 controller and observer, paper
 factorisation, nominal parameters), keeps P, eps, Y and every gain fixed and checks, on a grid
 of (mass x c_b) and (runway peak D x c_b), the vertex LMIs of Theorem 1, Theorem 3 and the
-Theorem 3 controller (Cholesky verdict, :mod:`eabs_jax.verify.certificate`).  Writes
+Theorem 3 controller (pivot verdict, :mod:`eabs_jax.verify.certificate`).  Writes
 ``certificate_map.png`` and ``certificate_map.json`` (fraction of the grid where each holds).
 """
 from __future__ import annotations
