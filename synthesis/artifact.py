@@ -107,7 +107,7 @@ def summarize_parts(result) -> dict:
         elif hasattr(part, "scalars"):           # Theorem 4
             entry.update(certified=True, lmi_margin=float(part.lmi_margin), eps=float(part.eps),
                          scalars=part.scalars, grid=_jsonable(part.grid), status=part.status,
-                         outcome=part.outcome)
+                         outcome=part.outcome, mode=part.scalars.get("mode"))
             entry["spectra"] = [_extremes(s) for s in part.spectra["observer"]]
         out[name] = entry
     return out

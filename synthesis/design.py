@@ -4,7 +4,7 @@
 * ``theorem3``: Observer 1 from Theorem 1, K from step 1, Observer 2 from Theorem 3 step 2
   (the observer designed together with the tracking error, K fixed);
 * ``theorem4``: Observer 1 from Theorem 1, K and Observer 2 from the one-step Theorem 4 over
-  its scalar grid; where no one-step point certifies, the ``theorem3`` gains if Theorem 4's
+  its scalar and eps_4 grid (controller region as Theorem 3 step 1's); where no one-step point certifies, the ``theorem3`` gains if Theorem 4's
   conditions (31)-(32) are certified at them (``parts["theorem4"].outcome`` says which).
 Every piece is certified (independent numpy check) before a ``GainSet`` is built.
 """
@@ -19,7 +19,8 @@ from eabs_jax.gains import GainSet
 from eabs_jax.ts.premises import check_factorization
 from synthesis.controller import design_controller
 from synthesis.errors import SynthesisError
-from synthesis.region import OBSERVER_DECAY, Region, joint_region, observer_region
+from synthesis.region import (OBSERVER_DECAY, Region, default_controller_region, joint_region,
+                              observer_region)
 from synthesis.scaling import scaled_model
 from synthesis.theorem1 import solve_theorem1
 from synthesis.theorem2 import solve_theorem2
@@ -101,8 +102,10 @@ def design_gains(params, factorization: str = "paper", design: str = "theorem3",
                         region=joint_region(M, region))
             return K_ref, obs.W, obs.V
 
+        base_c = default_controller_region(M.A)
         t4 = timed("theorem4", solve_theorem4, M, rho=rho, region_o=joint_region(M, region),
-                   reference=two_step, **options)
+                   region_c=Region(base_c.radius, controller_decay), reference=two_step,
+                   **options)
         K, W2, V2 = t4.K, t4.W, t4.V
     else:
         ctrl = timed("controller", design_controller, M, decay=controller_decay)

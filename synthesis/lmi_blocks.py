@@ -24,6 +24,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import cvxpy as cp
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -31,10 +33,16 @@ def _is_expr(x) -> bool:
     return isinstance(x, cp.Expression)
 
 
+def _is_jax(x) -> bool:
+    return isinstance(x, jax.Array)
+
+
 def bmat(rows):
-    """``np.block`` or ``cp.bmat``, whichever the blocks need."""
+    """``np.block``, ``cp.bmat`` or ``jnp.block``, whichever the blocks need."""
     if any(_is_expr(b) for row in rows for b in row):
         return cp.bmat(rows)
+    if any(_is_jax(b) for row in rows for b in row):
+        return jnp.block([[jnp.asarray(b) for b in row] for row in rows])
     return np.block(rows)
 
 
@@ -209,7 +217,7 @@ def _I_eps(d: Thm4Data, eps41, eps42):
     (eps41 in (31)), every other omega-hat entry the full eps4 = eps41 + eps42."""
     n_br = d.Ebr.shape[1]
     n_rest = d.Et.shape[1] - n_br
-    if _is_expr(eps41) or _is_expr(eps42):
+    if _is_expr(eps41) or _is_expr(eps42) or _is_jax(eps41) or _is_jax(eps42):
         return blkdiag(eps42 * np.eye(n_br), (eps41 + eps42) * np.eye(n_rest))
     return np.diag(np.r_[np.full(n_br, eps42), np.full(n_rest, eps41 + eps42)])
 

@@ -22,11 +22,14 @@ primal ones.
 The certificate re-checks Theta_1, Theta_2 of (40)-(41), which (31)-(32) imply by congruence
 and Schur complements, with the recovered gains, plus P > 0 and Hurwitz vertex matrices.
 
-Measured (default grid): the slip factorisation solves in one step (4 of 6 points
-certified).  The paper factorisation's one-step solve fails numerically at every point (the
-fixed observer mode -B_w/J_w drives eps_4 to ~1e6); there :func:`solve_at_gains` at the
-two-step Theorem 3 gains certifies (40)-(41) at theta_1 = 100, which shows that (31)-(32) are
-feasible (not infeasible) and gives a certified Theorem 4 solution with those gains.
+Numerics of the one-step solve (:func:`_solve_point`): eps_4 is a parameter lowered on a log
+grid while the certificate passes (minimising it drives P to degenerate, as in Theorem 3, and
+Clarabel stops with a numerical error), and the gain bound ``K_q Pb K_q' <= mu`` is minimised
+(a gain-size objective; without it the solver returns an arbitrary, aggressive interior
+controller).  Where the certificate fails on the solver's Lyapunov matrices, (40)-(41) are
+re-solved for them at the one-step gains (:func:`solve_at_gains`) and certified again.  The
+fixed-gain solve at the two-step Theorem 3 gains remains the fallback when no one-step point
+certifies (``mode`` "at reference gains").
 """
 from __future__ import annotations
 
@@ -35,6 +38,8 @@ import time
 from dataclasses import dataclass, field
 
 import cvxpy as cp
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from synthesis.controller import CONTROLLED
@@ -49,14 +54,12 @@ from synthesis.solve import solve
 
 NAME = "Theorem 4"
 TRACKED = (1, 2, 3)
-#: Default scalar grid (gamma, theta_1, theta_2): 2 x 3 x 1 points.  theta_1 must cover the
-#: observer-error coupling ``-B K e_x`` of the tracking error in (31): by the Schur complement
+#: Default scalar grid (gamma, theta_1, theta_2): 1 x 2 x 1 points, each with its eps_4
+#: grid.  theta_1 must cover the observer-error coupling ``-B K e_x`` of the tracking error in (31): by the Schur complement
 #: ``theta_1 P_d1 > (P_d1 B K)' (-He(P_d1 A_cl))^-1 (P_d1 B K)``, about ``|B K|^2 / decay``
-#: ~ 1e3 in scaled units; at theta_1 <= 100 the conditions are infeasible even at the Theorem 3
-#: gains (Clarabel certificate, slip), at 1e3 ... 1e6 feasible there; in the paper
-#: factorisation feasible there at 1e2 (gamma 1 and 10), not at 30 or 300.  theta_2 only scales
+#: ~ 1e2 ... 1e3 in scaled units (README, Theorem 4: which points certify).  theta_2 only scales
 #: the free P_d3 (theta_2 P_d3 is the only way P_d3 enters (31)-(32)): one value suffices.
-DEFAULT_GRID = {"gamma": (1.0, 10.0), "theta1": (1e2, 1e3, 1e4), "theta2": (1.0,)}
+DEFAULT_GRID = {"gamma": (1.0,), "theta1": (1e2, 1e3), "theta2": (1.0,)}
 
 
 @dataclass
@@ -80,8 +83,10 @@ R_IDX = np.asarray(CONTROLLED)
 
 
 def _scalar_block(y):
-    """A scalar (number or cvxpy scalar) as a 1 x 1 block."""
-    return cp.reshape(y, (1, 1), order="C") if isinstance(y, cp.Expression) else np.atleast_2d(y)
+    """A scalar (number, cvxpy or JAX scalar) as a 1 x 1 block."""
+    if isinstance(y, cp.Expression):
+        return cp.reshape(y, (1, 1), order="C")
+    return jnp.reshape(y, (1, 1)) if isinstance(y, jax.Array) else np.atleast_2d(y)
 
 
 def reduced_blocks(d: Thm4Data):
@@ -102,8 +107,7 @@ def lmi1_reduced(d: Thm4Data, Pb, Kb, y_v, P3, gamma, th1, th2, eps41):
     n_br = Ebr.shape[1]
     C = np.eye(n_r)                             # tracked output = e_rr
     D1 = np.hstack([d.D1[:, :d.D1.shape[1] - n_x], zeros(n_r, n_r)])
-    N = cp.hstack([A_rv, -B_r @ Kb]) if isinstance(Kb, cp.Expression) else np.hstack(
-        [A_rv, -B_r @ Kb])
+    N = bmat([[A_rv, -B_r @ Kb]])
     Z = zeros
     Yx = blkdiag(_scalar_block(y_v), Pb)
     r1 = [he(A_rr @ Pb + B_r @ Kb), N, B_r @ d.H, Ebr + Pb @ C.T @ D1, Pb @ C.T]
@@ -134,8 +138,23 @@ def lmi2_reduced(d: Thm4Data, P2, Gb, P3, Pb, y_v, gamma, th1, th2, eps41, eps42
     return sym(bmat([r1, r2, r3]))
 
 
-def _solve_point(M: ScaledModel, data, rho, gamma, th1, th2, region_c: Region,
-                 region_o: Region, delta: float):
+def gain_bound(Kb, Pb, mu):
+    """Gain-size objective (not a paper equation): ``[[mu I, Kb_q], [Kb_q', Pb]] >= 0``, i.e.
+    ``K_q Pb K_q' <= mu`` (the bound of Theorem 3 step 1, :mod:`synthesis.controller`)."""
+    n_u = Kb.shape[0]
+    return sym(bmat([[mu * np.eye(n_u), Kb], [Kb.T, Pb]])) >> 0
+
+
+def _solve_point(M: ScaledModel, data, gamma, th1, th2, eps4, region_c: Region,
+                 region_o: Region, delta: float, p_min: float = 1.0):
+    """(31)-(32) at every vertex with ``eps_4`` fixed (``eps_41`` free, ``eps_42 = eps_4 -
+    eps_41 >= 0``), the pole regions and the gain bound ``mu`` minimised.
+
+    Minimising eps_4 itself is ill-conditioned (as in Theorem 3: the infimum is approached with
+    a degenerating P, Clarabel stops with a numerical error at every grid point), so eps_4 is a
+    parameter lowered on a log grid by :func:`solve_theorem4`; the gain objective makes the
+    controller the gentlest one the conditions admit (a feasibility point is an arbitrary,
+    possibly saturating one).  ``Pb_d1 >= p_min I`` normalises the dual variables."""
     n_u, n_r = M.B.shape[1], len(R_IDX)
     n_e = data[0].At.shape[0]
     n_y = data[0].Ct.shape[0]
@@ -144,10 +163,13 @@ def _solve_point(M: ScaledModel, data, rho, gamma, th1, th2, region_c: Region,
     y_v = cp.Variable(nonneg=True)
     P2 = cp.Variable((n_e, n_e), symmetric=True)
     P3 = cp.Variable((n_fa, n_fa), symmetric=True)
-    eps41, eps42 = cp.Variable(nonneg=True), cp.Variable(nonneg=True)
+    eps41 = cp.Variable(nonneg=True)
+    eps42 = eps4 - eps41
+    mu = cp.Variable(nonneg=True)
     Kb = [cp.Variable((n_u, n_r)) for _ in data]
     Gb = [cp.Variable((n_e, n_y)) for _ in data]
-    cons = [Pb >> 1e-3 * np.eye(n_r), P2 >> 1e-3 * np.eye(n_e), P3 >> 1e-3 * np.eye(n_fa)]
+    cons = [Pb >> p_min * np.eye(n_r), P2 >> 1e-3 * np.eye(n_e), P3 >> 1e-3 * np.eye(n_fa),
+            eps42 >= 0]
     V0, _ = fixed_subspace([d.At for d in data], data[0].Ct)
     for d, K, G in zip(data, Kb, Gb):
         L1 = lmi1_reduced(d, Pb, K, y_v, P3, gamma, th1, th2, eps41)
@@ -156,7 +178,8 @@ def _solve_point(M: ScaledModel, data, rho, gamma, th1, th2, region_c: Region,
         A_rr, _, B_r, _ = reduced_blocks(d)
         cons += dual_region(Pb, A_rr @ Pb + B_r @ K, region_c, delta)
         cons += primal_region(P2, P2 @ d.At - G @ d.Ct, region_o, delta, V0)
-    problem = cp.Problem(cp.Minimize(eps41 + eps42), cons)
+        cons.append(gain_bound(K, Pb, mu))
+    problem = cp.Problem(cp.Minimize(mu), cons)
     info = solve(problem, NAME, raise_on_fail=False, fallback=False)
     if problem.status not in ("optimal", "optimal_inaccurate"):
         return None, info
@@ -165,8 +188,9 @@ def _solve_point(M: ScaledModel, data, rho, gamma, th1, th2, region_c: Region,
     K_s = np.concatenate([np.zeros((len(data), n_u, 1)), K_r], axis=2)
     P2v = np.asarray(P2.value)
     Gamma = np.stack([np.linalg.solve(P2v, G.value) for G in Gb])
+    e41 = float(eps41.value)
     solution = dict(Pb=Pbv, y_v=float(y_v.value), P2=P2v, P3=np.atleast_2d(P3.value), K_s=K_s,
-                    Gamma=Gamma, eps41=float(eps41.value), eps42=float(eps42.value))
+                    Gamma=Gamma, eps41=e41, eps42=float(eps4) - e41, gain_bound=float(mu.value))
     return solution, info
 
 
@@ -286,32 +310,80 @@ def _short(status: str) -> str:
     return "solver_error" if status.startswith("solver_error") else status
 
 
-def _grid_pass(M, data, points, mode, solve_point, region_c, region_o, table):
-    """Solve and certify every grid point; append the rows; the best certified point."""
+#: eps_4 grid (scaled units): lowered by EPS_STEP from EPS_START[factorisation] while the
+#: certificate passes, at most EPS_TRIES points per (gamma, theta_1, theta_2).
+EPS_START = {"paper": 1e8, "slip": 1e5}
+EPS_STEP, EPS_TRIES = 10.0, 4
+
+
+def _certified_point(M, data, scalars, solve_point, region_c, region_o):
+    """Solve one point and certify it; where the certificate fails on the solver's Lyapunov
+    matrices (round-off of ``K = Kb Pb^-1``, ``Gamma = P2^-1 Gb``), (40)-(41) are re-solved
+    for the Lyapunov matrices at the same gains (:func:`solve_at_gains`, the gain-fixed step
+    of an alternation over the bilinear coupling) and certified again.
+    Returns ``(row fields, solution or None, spectra)``."""
+    gamma, th1, th2 = scalars
+    start = time.perf_counter()
+    sol, info = solve_point()
+    row = {"status": _short(info.status), "eps4": None, "certified": False,
+           "lyapunov": "one-step"}
+    spectra = None
+    if sol is not None:
+        row["eps4"] = sol["eps41"] + sol["eps42"]
+        row["gain_bound"] = sol.get("gain_bound")
+        margin, spectra, failures = certify_theorem4(M, data, sol, gamma, th1, th2,
+                                                     region_c, region_o)
+        if failures:
+            again, _ = solve_at_gains(data, sol["K_s"], sol["Gamma"], gamma, th1, th2)
+            if again is not None:
+                m2, s2, f2 = certify_theorem4(M, data, again, gamma, th1, th2, region_c,
+                                              region_o)
+                if not f2:
+                    sol, margin, spectra, failures = again, m2, s2, f2
+                    row.update(lyapunov="re-solved at the one-step gains",
+                               eps4=again["eps41"] + again["eps42"])
+        row.update(certified=not failures, lmi_margin=margin, failures=failures[:3])
+    row["solve_s"] = time.perf_counter() - start
+    return row, (sol if row["certified"] else None), spectra
+
+
+def _better(row, best) -> bool:
+    """Least eps_4, then the smaller gain bound."""
+    if best is None:
+        return True
+    key = lambda r: (round(np.log10(r["eps4"]), 6), r.get("gain_bound") or 0.0)
+    return key(row) < key(best[0])
+
+
+def _grid_pass(M, data, points, mode, solve_point, region_c, region_o, table,
+               eps_grid=(None,)):
+    """Solve and certify every grid point (and, for the one-step solve, every eps_4 of
+    ``eps_grid`` from the largest down, until one fails); append the rows; the best certified
+    point."""
     best = None
     for gamma, th1, th2 in points:
-        start = time.perf_counter()
-        sol, info = solve_point(gamma, th1, th2)
-        row = {"mode": mode, "gamma": gamma, "theta1": th1, "theta2": th2,
-               "status": _short(info.status), "solve_s": time.perf_counter() - start,
-               "eps4": None, "certified": False}
-        if sol is not None:
-            row["eps4"] = sol["eps41"] + sol["eps42"]
-            margin, spectra, failures = certify_theorem4(M, data, sol, gamma, th1, th2,
-                                                         region_c, region_o)
-            row.update(certified=not failures, lmi_margin=margin, failures=failures[:3])
-            if not failures and (best is None or row["eps4"] < best[0]["eps4"]):
+        for eps4 in eps_grid:
+            row, sol, spectra = _certified_point(
+                M, data, (gamma, th1, th2), lambda: solve_point(gamma, th1, th2, eps4),
+                region_c, region_o)
+            row = {"mode": mode, "gamma": gamma, "theta1": th1, "theta2": th2,
+                   "eps4_grid": eps4, **row}
+            table.append(row)
+            if sol is None:
+                break
+            if _better(row, best):
                 best = (row, sol, spectra)
-        table.append(row)
     return best
 
 
 def solve_theorem4(M: ScaledModel, rho: float = 1.0, grid: dict | None = None,
                    region_c: Region | None = None, region_o: Region | None = None,
-                   delta: float = 1e-6, reference=None) -> Theorem4Result:
-    """Grid search over (gamma, theta_1, theta_2); the certified point of least eps_4 wins.
+                   delta: float = 1e-6, reference=None, eps_grid=None) -> Theorem4Result:
+    """Grid search over (gamma, theta_1, theta_2) and eps_4; the certified point of least
+    eps_4 (then least gain bound) wins.
 
-    One-step solve first.  If no grid point certifies and ``reference`` is given (a callable
+    One-step solve first (:func:`_solve_point`, eps_4 lowered on ``eps_grid``, default
+    ``EPS_START / EPS_STEP^k``).  If no point certifies and ``reference`` is given (a callable
     returning SI gains ``(K, W, V)``, e.g. the two-step Theorem 3 design), (40)-(41) are solved
     at those fixed gains over the same grid (:func:`solve_at_gains`): a certified point there
     shows that Theorem 4's conditions hold at the reference gains, which are then returned
@@ -320,34 +392,39 @@ def solve_theorem4(M: ScaledModel, rho: float = 1.0, grid: dict | None = None,
     """
 
     grid = DEFAULT_GRID if grid is None else grid
+    if eps_grid is None:
+        eps_grid = tuple(EPS_START[M.factorization] / EPS_STEP**k for k in range(EPS_TRIES))
     data = [thm4_data(M, q, rho, TRACKED) for q in range(M.n_rules)]
     region_c = default_controller_region(M.A) if region_c is None else region_c
     region_o = joint_region(M, observer_region(M)) if region_o is None else region_o
     points = list(itertools.product(grid["gamma"], grid["theta1"], grid["theta2"]))
     table = []
     t0 = time.perf_counter()
-    best = _grid_pass(M, data, points, ONE_STEP, lambda g, t1, t2: _solve_point(
-        M, data, rho, g, t1, t2, region_c, region_o, delta), region_c, region_o, table)
+    best = _grid_pass(M, data, points, ONE_STEP, lambda g, t1, t2, e: _solve_point(
+        M, data, g, t1, t2, e, region_c, region_o, delta), region_c, region_o, table,
+        tuple(eps_grid))
     if best is None and reference is not None:
         K_si, W_si, V_si = reference()
         K_s = scale_controller(M.scaling, K_si)
         Gamma = np.concatenate(scale_observer(M.scaling, W_si, V_si), axis=1)
-        best = _grid_pass(M, data, points, AT_REFERENCE, lambda g, t1, t2: solve_at_gains(
+        best = _grid_pass(M, data, points, AT_REFERENCE, lambda g, t1, t2, e: solve_at_gains(
             data, K_s, Gamma, g, t1, t2), region_c, region_o, table)
     if best is None:
         outcome = grid_outcome(table)
         verdict = ("shown infeasible: Clarabel returned an infeasibility certificate at every "
                    "grid point" if outcome == "infeasible" else
                    "neither solved nor shown infeasible: no grid point certified")
-        points = [(r["mode"], r["gamma"], r["theta1"], r["theta2"], r["status"]) for r in table]
-        raise SynthesisError(NAME, f"{verdict}; grid (mode, gamma, theta1, theta2, status): "
-                                   f"{points}", outcome=outcome, details=table)
+        points = [(r["mode"], r["gamma"], r["theta1"], r["theta2"], r["eps4_grid"],
+                   r["status"]) for r in table]
+        raise SynthesisError(NAME, f"{verdict}; grid (mode, gamma, theta1, theta2, eps4, "
+                                   f"status): {points}", outcome=outcome, details=table)
     row, sol, spectra = best
     W_s, V_s = sol["Gamma"][:, :M.S.shape[0]], sol["Gamma"][:, M.S.shape[0]:]
     W, V = unscale_observer(M.scaling, W_s, V_s)
     return Theorem4Result(unscale_controller(M.scaling, sol["K_s"]), W, V,
                           {"gamma": row["gamma"], "theta1": row["theta1"],
                            "theta2": row["theta2"], "eps41": sol["eps41"],
-                           "eps42": sol["eps42"], "mode": row["mode"]}, row["eps4"],
-                          row["lmi_margin"], table, spectra, time.perf_counter() - t0,
-                          row["status"], grid_outcome(table))
+                           "eps42": sol["eps42"], "mode": row["mode"],
+                           "lyapunov": row["lyapunov"], "gain_bound": row.get("gain_bound")},
+                          row["eps4"], row["lmi_margin"], table, spectra,
+                          time.perf_counter() - t0, row["status"], grid_outcome(table))

@@ -103,7 +103,7 @@ def cached_design(monkeypatch):
 @pytest.mark.parametrize("argv, design, outcome", [
     (["--theorem", "3"], "theorem3", None),
     (["--theorem", "3", "--factorization", "slip"], "theorem3", None),
-    (["--theorem", "4"], "theorem4", "feasible_at_reference"),
+    (["--theorem", "4"], "theorem4", "solved"),
 ])
 def test_synth_cli_theorems_3_and_4_write_certified_artifacts(tmp_path, capsys, cached_design,
                                                               argv, design, outcome):
@@ -118,8 +118,9 @@ def test_synth_cli_theorems_3_and_4_write_certified_artifacts(tmp_path, capsys, 
     _, meta = load_gains(out, params=PARAMS, factorization=fact)
     assert meta["design"] == design
     if outcome:
+        assert report["mode"] == "one-step"
         assert main(["synth", *argv]) == 0
-        assert "FEASIBLE, not solved in one step" in capsys.readouterr().out
+        assert "SOLVED (one-step design certified); mode one-step" in capsys.readouterr().out
 
 
 def test_verify_cli_exit_codes_follow_the_verdicts(tmp_path, capsys, monkeypatch):

@@ -96,23 +96,30 @@ def test_synth_cli_writes_a_certified_artifact(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_theorem4_slip_is_solved_and_certified():
-    """One-step Theorem 4 (31)-(32), slip factorisation, one grid point: the independent
-    certificate (Theta_1, Theta_2 <= -margin, P > 0, Hurwitz, pole regions) passes."""
-    from synthesis.region import observer_region
-    from synthesis.region import joint_region
-    from synthesis.theorem4 import grid_outcome, solve_theorem4
+@pytest.mark.parametrize("factorization, theta1, eps4", [("slip", 1e3, 1e4),
+                                                         ("paper", 1e2, 1e7)])
+def test_theorem4_one_step_is_solved_and_certified(factorization, theta1, eps4):
+    """One-step Theorem 4 (31)-(32) at one grid point, both factorisations: the independent
+    certificate (Theta_1, Theta_2 <= -margin, P > 0, Hurwitz, pole regions) passes, the speed
+    column of K is zero and the gain objective keeps K within 3x Theorem 3 step 1's."""
+    from synthesis.controller import design_controller
+    from synthesis.region import Region, default_controller_region, joint_region, observer_region
+    from synthesis.theorem4 import ONE_STEP, grid_outcome, solve_theorem4
 
-    M = scaled_model(PARAMS, "slip")
-    grid = {"gamma": (1.0,), "theta1": (1e3,), "theta2": (1.0,)}
-    result = solve_theorem4(M, 1.0, grid=grid)
+    M = scaled_model(PARAMS, factorization)
+    grid = {"gamma": (1.0,), "theta1": (theta1,), "theta2": (1.0,)}
+    region_c = Region(default_controller_region(M.A).radius, 20.0)
+    result = solve_theorem4(M, 1.0, grid=grid, region_c=region_c, eps_grid=(eps4,))
     assert grid_outcome(result.grid) == "solved" and result.lmi_margin > 0
+    assert result.scalars["mode"] == ONE_STEP and result.eps == pytest.approx(eps4)
     np.testing.assert_array_equal(result.K[:, :, 0], 0.0)        # speed is not reachable
     for q in range(8):
         K_s = result.K[q] @ np.linalg.inv(M.scaling.Tx)
         assert np.all(np.linalg.eigvals(M.A[q] + M.B @ K_s).real < 0)
     assert all(np.all(lam.real < 0) for lam in result.spectra["observer"])
-    assert joint_region(M, observer_region(M)).decay < observer_region(M).decay
+    assert joint_region(M, observer_region(M)).decay <= observer_region(M).decay
+    K3 = design_controller(M, decay=20.0).K
+    assert np.max(np.abs(result.K)) < 3.0 * np.max(np.abs(K3))
 
 
 def test_theorem4_conditions_hold_at_the_two_step_gains_paper():

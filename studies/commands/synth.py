@@ -105,6 +105,7 @@ def run(args) -> int:
               "factorization": args.factorization, "parts": parts}
     if args.theorem == 4:
         report["outcome"] = parts["theorem4"]["outcome"]
+        report["mode"] = parts["theorem4"]["mode"]
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         report["content_hash"] = save_gains(args.out, result, params)["content_hash"]
@@ -126,8 +127,8 @@ def run(args) -> int:
             print(f"      vertex {q}: slowest {_eig(s['slowest'])}  fastest {_eig(s['fastest'])}")
     if args.theorem == 4:
         _print_grid(parts["theorem4"]["grid"])
-        print(f"Theorem 4 outcome: {OUTCOME_TEXT[report['outcome']]}; chosen point "
-              f"{parts['theorem4']['scalars']}")
+        print(f"Theorem 4 outcome: {OUTCOME_TEXT[report['outcome']]}; mode {report['mode']}, "
+              f"certified; chosen point {parts['theorem4']['scalars']}")
     if args.out is not None:
         print(f"wrote {args.out} (content hash {report['content_hash'][:12]})")
     else:
@@ -163,11 +164,14 @@ OUTCOME_TEXT = {"solved": "SOLVED (one-step design certified)",
 
 
 def _print_grid(table) -> None:
-    """One line per Theorem 4 grid point: scalars, status, solve time, eps_4, margin."""
+    """One line per Theorem 4 grid point: scalars, eps_4 asked, status, solve time, eps_4,
+    margin."""
     for r in table or ():
         eps = "-" if r["eps4"] is None else f"{r['eps4']:.4g}"
-        margin = f"{r['lmi_margin']:.3g}" if "lmi_margin" in r else "-"
+        margin = f"{r['lmi_margin']:.3g}" if r.get("lmi_margin") is not None else "-"
+        asked = r.get("eps4_grid")
+        asked = "" if asked is None else f" eps4={asked:g}"
         print(f"  {r.get('mode', ''):18s} gamma={r['gamma']:g} theta1={r['theta1']:g} "
-              f"theta2={r['theta2']:g}: "
+              f"theta2={r['theta2']:g}{asked}: "
               f"{r['status']:18s} {r['solve_s']:5.2f} s  eps4 {eps}  margin {margin}  "
               f"{'certified' if r['certified'] else 'not certified'}")
