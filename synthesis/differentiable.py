@@ -107,6 +107,14 @@ class LayerSolution:
         return dict(zip(SCALARS, np.exp(self.theta).tolist()))
 
 
+def _hsolve(H, b):
+    """``H^-1 b`` with Jacobi equilibration (``D H D``, ``D = diag(H)^-1/2``): the same
+    Newton step, computed without the rounding loss of variables on very different scales."""
+    d = 1.0 / np.sqrt(np.maximum(np.abs(np.diagonal(H)), 1e-300))
+    y = np.linalg.solve(d[:, None] * H * d[None, :], d[:, None] * b if b.ndim == 2 else d * b)
+    return d[:, None] * y if b.ndim == 2 else d * y
+
+
 def _sym_from_vec(v, n):
     iu = np.triu_indices(n)
     M = jnp.zeros((n, n), v.dtype).at[iu].set(v)
@@ -115,6 +123,8 @@ def _sym_from_vec(v, n):
 
 class RegularisedObserverSDP:
     """The barrier-regularised SDP of one observer theorem on a :class:`ScaledModel`."""
+
+    n_theta = len(SCALARS)
 
     def __init__(self, M: ScaledModel, spec: LayerSpec = LayerSpec()):
         self.M, self.spec = M, spec.validated()
@@ -215,12 +225,15 @@ class RegularisedObserverSDP:
             famA = jax.jit(lambda th: jax.jacfwd(self._families)(zero, th))
             dfam0 = jax.jit(jax.jacfwd(lambda th: self._families(zero, th)))
             dfamA = jax.jit(jax.jacfwd(lambda th: jax.jacfwd(self._families)(zero, th)))
-            f0 = lambda x: (jnp.trace(self.unpack(x)[0]) / self.spec.p_min
-                            + self.spec.reg / self.spec.p_min**2 * jnp.sum(self.unpack(x)[1]**2))
-            g0 = np.asarray(jax.grad(f0)(zero))
-            H0 = np.asarray(jax.hessian(f0)(zero))
+            g0 = np.asarray(jax.grad(self._objective)(zero))
+            H0 = np.asarray(jax.hessian(self._objective)(zero))
             self._fns = (fam0, famA, dfam0, dfamA, g0, H0)
         return self._fns
+
+    def _objective(self, x):
+        """The smooth part of Phi (quadratic in x)."""
+        P, G = self.unpack(x)
+        return jnp.trace(P) / self.spec.p_min + self.spec.reg / self.spec.p_min**2 * jnp.sum(G**2)
 
     def _affine(self, theta):
         """``F(x) = F0 + A x`` per family at ``theta`` (the LMIs are affine in x)."""
@@ -261,7 +274,7 @@ class RegularisedObserverSDP:
         dfam0, dfamA = self._compiled()[2:4]
         th = jnp.asarray(theta)
         dF0s, dAs = dfam0(th), dfamA(th)
-        out = np.zeros((self.n_x, len(SCALARS)))
+        out = np.zeros((self.n_x, self.n_theta))
         for F0, A, dF0, dA in zip(F0s, As, dF0s, dAs):
             dF0, dA = np.asarray(dF0), np.asarray(dA)      # (k,m,m,2), (k,m,m,n_x,2)
             Si = np.linalg.inv(-(F0 + A @ x))
@@ -318,7 +331,7 @@ class RegularisedObserverSDP:
             last = k == len(stages) - 1       # earlier stages only need to be near their minimiser
             x, f, g, H, dec, it = self._newton(x, F0s, As, mu, tol if last else 1e-8, max_iter)
             iterations.append(it)
-        dx = -np.linalg.solve(H, self._cross(x, theta, F0s, As))
+        dx = -_hsolve(H, self._cross(x, theta, F0s, As))
         margin = min(float(np.linalg.eigvalsh(-(F0 + A @ x)).min()) for F0, A in zip(F0s, As))
         P, G = self.unpack(jnp.asarray(x))
         P, G = np.asarray(P), np.asarray(G)
@@ -335,7 +348,7 @@ class RegularisedObserverSDP:
         f, g, H, _ = self._barrier(x, F0s, As, mu=mu)
         dec, it, best, stalled = np.inf, 0, np.inf, 0
         for it in range(1, max_iter + 1):
-            step = -np.linalg.solve(H, g)
+            step = -_hsolve(H, g)
             dec = float(-g @ step)
             scale = max(1.0, abs(f))
             if dec < tol * scale:

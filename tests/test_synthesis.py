@@ -89,6 +89,33 @@ def test_theorem4_speed_eliminated_blocks_match_theta(models):
                                atol=1e-8)
 
 
+def test_theorem4_blocks_are_the_same_in_jax(models):
+    """The differentiable layer builds (31)/(32) from the same functions with JAX arrays: the
+    JAX and numpy matrices agree on random data."""
+    import jax.numpy as jnp
+    from synthesis.theorem4 import lmi1_reduced, lmi2_reduced
+
+    rng = np.random.default_rng(3)
+    d = thm4_data(models["paper"], 2, 1.0)
+    Pb, P2, P3 = _spd(rng, 3), _spd(rng, 6), np.array([[0.7]])
+    Kb, Gb = rng.standard_normal((1, 3)), rng.standard_normal((6, 4))
+    args = dict(gamma=2.0, th1=30.0, th2=0.5, y_v=1.5, e1=4.0, e2=9.0)
+    for backend in (np.asarray, jnp.asarray):
+        b = {k: backend(v) for k, v in dict(Pb=Pb, P2=P2, P3=P3, Kb=Kb, Gb=Gb,
+                                           y_v=np.float64(args["y_v"]),
+                                           e1=np.float64(args["e1"]),
+                                           e2=np.float64(args["e2"])).items()}
+        L1 = lmi1_reduced(d, b["Pb"], b["Kb"], b["y_v"], b["P3"], args["gamma"], args["th1"],
+                          args["th2"], b["e1"])
+        L2 = lmi2_reduced(d, b["P2"], b["Gb"], b["P3"], b["Pb"], b["y_v"], args["gamma"],
+                          args["th1"], args["th2"], b["e1"], b["e2"])
+        if backend is np.asarray:
+            ref = (np.asarray(L1), np.asarray(L2))
+        else:
+            np.testing.assert_allclose(np.asarray(L1), ref[0], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(np.asarray(L2), ref[1], rtol=1e-12, atol=1e-12)
+
+
 def test_fixed_mode_paper_only(models):
     M = models["paper"]
     sy = [thm1_system(M, q) for q in range(8)]
