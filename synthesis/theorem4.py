@@ -227,12 +227,20 @@ def theta2_reduced(d: Thm4Data, P2, Gamma, P3, P1, y_v, gamma, th1, th2, eps41, 
 def solve_at_gains(data, K_s, Gamma, gamma, th1, th2, delta: float = 1e-3,
                    p_min: float = 1.0):
     """Theta_1, Theta_2 of (40)-(41) at *fixed* gains (scaled ``K_s``, ``Gamma``): an LMI in
-    ``P_d1, P_d2, P_d3, y_v, eps_41, eps_42`` (eps_4 minimised, ``P >= p_min I``).
+    ``P_d1, P_d2, P_d3, y_v, eps_41, eps_42`` (``P >= p_min I``).
 
     A point found here satisfies (31)-(32) by the same congruence and Schur complements, so
     it shows that Theorem 4's conditions are feasible at known gains (e.g. the two-step
-    Theorem 3 design) where the one-step solve fails numerically.  Returns
-    ``(solution or None, SolveInfo)`` in the format of :func:`certify_theorem4`.
+    Theorem 3 design) where the one-step solve fails numerically.
+
+    eps_4 is minimised first.  That infimum is approached with degenerating Lyapunov matrices
+    (as in :func:`_solve_point`), and whether Clarabel converges there or stops with a
+    numerical error depends on the machine's floating point; on such a failure the same
+    LMIs are solved as a feasibility problem (eps_4 free, no objective: Clarabel returns a
+    well-centred point instead of the degenerate infimum).  Either solve's infeasibility
+    certificate (status ``infeasible``) holds for every eps_4.  Returns ``(solution or None, SolveInfo)``, never
+    raises on a solver failure (``info.status`` says why there is no point; ``info.attempts``
+    lists both solves); the solution's ``"eps4_objective"`` says which solve produced it.
     """
     n_r, n_e, n_fa = len(R_IDX), data[0].At.shape[0], data[0].n_fa
     P1 = cp.Variable((n_r, n_r), symmetric=True)
@@ -244,13 +252,21 @@ def solve_at_gains(data, K_s, Gamma, gamma, th1, th2, delta: float = 1e-3,
         T1 = theta1_reduced(d, P1, K_s[q][:, 1:], y_v, P3, gamma, th1, th2, eps41)
         T2 = theta2_reduced(d, P2, Gamma[q], P3, P1, y_v, gamma, th1, th2, eps41, eps42)
         cons += [T1 << -delta * np.eye(T1.shape[0]), T2 << -delta * np.eye(T2.shape[0])]
-    problem = cp.Problem(cp.Minimize(eps41 + eps42), cons)
-    info = solve(problem, NAME + " (at fixed gains)", raise_on_fail=False, fallback=False)
-    if problem.status not in ("optimal", "optimal_inaccurate"):
+    attempts, t0 = [], time.perf_counter()
+    for how, objective in (("minimised", eps41 + eps42), ("free (feasibility)", 0)):
+        problem = cp.Problem(cp.Minimize(objective), cons)
+        info = solve(problem, NAME + " (at fixed gains)", raise_on_fail=False, fallback=False)
+        attempts += [(f"{solver}, eps_4 {how}", status) for solver, status in info.attempts]
+        solved = problem.status in ("optimal", "optimal_inaccurate") and P1.value is not None
+        if solved or info.status == "infeasible":
+            break
+    info.attempts, info.time_s = attempts, time.perf_counter() - t0
+    if not solved:
         return None, info
     return dict(Pb=np.linalg.inv(P1.value), y_v=float(y_v.value), P2=np.asarray(P2.value),
                 P3=np.atleast_2d(P3.value), K_s=np.asarray(K_s), Gamma=np.asarray(Gamma),
-                eps41=float(eps41.value), eps42=float(eps42.value)), info
+                eps41=float(eps41.value), eps42=float(eps42.value),
+                eps4_objective=how), info
 
 
 def certify_theorem4(M: ScaledModel, data, sol, gamma, th1, th2, region_c, region_o,

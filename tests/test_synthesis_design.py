@@ -125,7 +125,9 @@ def test_theorem4_one_step_is_solved_and_certified(factorization, theta1, eps4):
 def test_theorem4_conditions_hold_at_the_two_step_gains_paper():
     """Paper factorisation: (40)-(41), hence (31)-(32), are feasible at the Theorem 3 gains
     (theta_1 = 100), and the independent certificate passes there; at theta_1 = 30 the
-    solver certifies infeasibility."""
+    solver certifies infeasibility (for every eps_4).  Whether the eps_4-minimising solve or
+    its feasibility fallback produced the point depends on the machine; the certificate does
+    not."""
     from synthesis.region import observer_region
     from synthesis.region import joint_region
     from synthesis.region import default_controller_region
@@ -139,11 +141,14 @@ def test_theorem4_conditions_hold_at_the_two_step_gains_paper():
     Gamma = np.concatenate(scale_observer(M.scaling, np.asarray(g.W2), np.asarray(g.V2)), axis=1)
     data = [thm4_data(M, q, 1.0, TRACKED) for q in range(8)]
     sol, info = solve_at_gains(data, K_s, Gamma, 1.0, 100.0, 1.0)
+    assert sol is not None, info.attempts
     margin, _, failures = certify_theorem4(M, data, sol, 1.0, 100.0, 1.0,
                                            default_controller_region(M.A),
                                            joint_region(M, observer_region(M)))
     assert not failures and margin > 0
-    assert solve_at_gains(data, K_s, Gamma, 1.0, 30.0, 1.0)[0] is None
+    np.testing.assert_array_equal(sol["K_s"], K_s)                 # the gains were not moved
+    sol30, info30 = solve_at_gains(data, K_s, Gamma, 1.0, 30.0, 1.0)
+    assert sol30 is None and info30.status == "infeasible", info30.attempts
 
 
 def test_theorem4_grid_outcome_classification():
