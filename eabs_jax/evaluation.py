@@ -22,7 +22,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-SCHEMES = ("estimate", "paper")
+SCHEMES = ("estimate", "paper", "momentum")
 WINDOWS = ("ring", "exponential")
 CHANNELS = ("sensor", "actuator")
 
@@ -57,14 +57,18 @@ def window_init(capacity: int) -> WindowState:
     return WindowState(jnp.zeros((2, capacity)), jnp.zeros(2))
 
 
-def residual_energy(scheme: str, fs_hat, fa_hat, e_y1, e_y2):
+def residual_energy(scheme: str, fs_hat, fa_hat, e_y1, e_y2, fs_momentum=0.0):
     """Integrand ``r^T r`` per channel: J1 (sensor) and J2 (actuator).
 
     ``estimate``: J1 on the sensor-fault estimate of Observer 2, J2 on its actuator-fault
-    estimate.  ``paper``: J1 on e_y of Observer 1, J2 on e_y of Observer 2.
+    estimate.  ``paper``: J1 on e_y of Observer 1, J2 on e_y of Observer 2.  ``momentum``: J1
+    on the momentum sensor-fault estimate ``fs_momentum``
+    (:mod:`eabs_jax.estimation.momentum`), J2 on Observer 2's actuator-fault estimate.
     """
     if scheme == "estimate":
         return jnp.stack([jnp.sum(fs_hat**2), jnp.sum(fa_hat**2)])
+    if scheme == "momentum":
+        return jnp.stack([fs_momentum**2, jnp.sum(fa_hat**2)])
     return jnp.stack([jnp.sum(e_y1**2), jnp.sum(e_y2**2)])
 
 

@@ -288,3 +288,50 @@ def test_gains_for_another_parameter_set_refused_before_simulation(setup, tmp_pa
 def test_example_study_validates():
     study = load_study(Path(__file__).parents[1] / "studies" / "examples" / "study.toml")
     assert study.n == 2000 and set(study.reported_presets) == set(PRESET_NAMES)
+
+
+def test_healthy_channel_calibration_takes_each_threshold_from_runs_where_that_channel_is_healthy(
+        tmp_path):
+    """``calibrate_on = "healthy_channel"`` draws the study's faults; J1's threshold is the sup
+    over runs without a sensor fault, J2's over runs without an actuator fault (a fake runner
+    with known peaks), and the default still calibrates on fault-free runs."""
+    import tomllib
+    from types import SimpleNamespace
+
+    from studies.montecarlo.driver import thresholds_for
+
+    sensor = np.array([0, 1, 0, 2, 0, 0, 3, 0, 1, 0])
+    actuator = np.array([0, 0, 2, 0, 1, 0, 0, 0, 2, 0])
+    J1 = np.where(sensor > 0, 50.0, 1.0 + 0.1 * np.arange(10))
+    J2 = np.where(actuator > 0, 40.0, 0.01 * (1 + np.arange(10)))
+    calls = []
+
+    class Runner:
+        chunk_size = 4
+
+        def run(self, key, part, evaluation, fault_free=False):
+            calls.append(fault_free)
+            kinds = (np.zeros_like(part), np.zeros_like(part)) if fault_free else (
+                sensor[part], actuator[part])
+            samples = SimpleNamespace(sensor=SimpleNamespace(kind=kinds[0]),
+                                      actuator=SimpleNamespace(kind=kinds[1]))
+            metrics = SimpleNamespace(peak_J1=np.where(kinds[0] > 0, 50.0, 1.0 + 0.1 * part),
+                                      peak_J2=np.where(kinds[1] > 0, 40.0, 0.01 * (1 + part)))
+            return SimpleNamespace(indices=part, samples=samples, metrics=metrics)
+
+    text = _toml(tmp_path).replace("calibration_runs = 8", "calibration_runs = 10")
+    healthy = parse_study(tomllib.loads(text.replace(
+        'mode = "sup"', 'mode = "sup"\ncalibrate_on = "healthy_channel"')))
+    (tmp_path / "healthy").mkdir()
+    th = thresholds_for(healthy, Runner(), tmp_path / "healthy", progress=False)
+    assert calls and not any(calls)
+    assert th["J1_th"] == pytest.approx(1.5 * J1[sensor == 0].max())
+    assert th["J2_th"] == pytest.approx(1.5 * J2[actuator == 0].max())
+    assert th["healthy_runs"] == [int((sensor == 0).sum()), int((actuator == 0).sum())]
+    calls.clear()
+    (tmp_path / "free").mkdir()
+    th = thresholds_for(parse_study(tomllib.loads(text)), Runner(), tmp_path / "free",
+                        progress=False)
+    assert calls and all(calls)
+    assert th["J1_th"] == pytest.approx(1.5 * (1.0 + 0.1 * 9))
+    assert th["J2_th"] == pytest.approx(1.5 * 0.1)

@@ -92,3 +92,56 @@ def test_curve_scale_learns_the_runway_and_stops_learning_on_a_sensor_fault(wide
     assert bool(faulty.metrics.sensor_alarm)
     # learnt before the onset, frozen by the alarm: the fault is not read as runway
     assert abs(float(faulty.final.friction.scale) - float(free.final.friction.scale)) < 0.01
+
+
+def test_momentum_wheel_speed_and_residual_ignore_the_runway_and_see_only_sensor_faults(
+        wide_gains):
+    """The wheel speed rebuilt from the aircraft's momentum (no wheel-speed sensor, no tyre
+    curve) follows the true wheel speed on a runway 20 % weaker and 20 % steeper than reported,
+    and a 6 rad/s wheel-speed bias does not move it; the momentum residual J1 stays at the
+    noise level without a fault (the paper design's fault-free J1 on such runways reaches
+    tens to hundreds) and crosses 2.5 with the bias, while J2 stays quiet."""
+    from eabs_jax.faults import make_fault
+
+    base = make_params(mu_U=1.3)
+    params = base._replace(runway=base.runway._replace(B=base.runway.B * 1.2,
+                                                       D=base.runway.D * 0.8))
+    config = LoopConfig(record_every=10, friction="estimated", scheme="momentum",
+                        ftc_sensor="momentum", guard=True, guard_slip="both",
+                        guard_release="reference", guard_margin=0.05)
+    bias = make_fault("bias", onset=4.0, magnitude=6.0, channel="sensor")
+    evaluation = default_evaluation(thresholds=(np.inf, np.inf), start=2.0)
+    free, faulty = (simulate(params, wide_gains, make_scenario(sensor=f, target=0.1),
+                             jax.random.PRNGKey(2), evaluation, dt=1e-3, t_final=6.0,
+                             config=config) for f in (None, bias))
+    for run in (free, faulty):
+        t = np.asarray(run.trace.t)
+        error = np.asarray(run.trace.w_momentum) - np.asarray(run.trace.x)[:, 1]
+        assert np.sqrt(np.mean(error[t > 1.0] ** 2)) < 3.0
+        assert np.sqrt(np.mean(error[t > 4.0] ** 2)) < 3.0
+        assert not bool(run.metrics.lockup)
+    J_free, J_fault = np.asarray(free.trace.J), np.asarray(faulty.trace.J)
+    t = np.asarray(free.trace.t)
+    assert J_free[t > 2.0, 0].max() < 2.0
+    assert J_fault[(t > 4.5), 0].min() > 2.5
+    assert J_fault[t > 2.0, 1].max() < 0.1
+
+
+def test_guard_conditions_read_the_chosen_slip_and_widen_the_momentum_margin_at_low_speed():
+    from eabs_jax.closed_loop.step import MOMENTUM_SLIP_TOLERANCE, guard_releases
+
+    p = make_params()
+    star, margin = 0.1, 0.05
+    cfg = {name: LoopConfig(friction="estimated", guard=True, guard_margin=margin,
+                            guard_slip=name) for name in ("controller", "momentum", "both")}
+    over = star + margin + 0.01
+    tolerance = lambda v: p.R * MOMENTUM_SLIP_TOLERANCE / v  # noqa: E731
+    for v, slips, expected in [
+            (60.0, (over, 0.0), (True, False, True)),
+            (60.0, (0.0, over + tolerance(60.0)), (False, True, True)),
+            (60.0, (0.0, over), (False, False, False)),      # inside the momentum tolerance
+            (10.0, (0.0, over + tolerance(60.0)), (False, False, False)),  # wider when slow
+            (10.0, (0.0, over + tolerance(10.0)), (False, True, True))]:
+        got = tuple(bool(guard_releases(slips[0], slips[1], v, star, cfg[name], p))
+                    for name in ("controller", "momentum", "both"))
+        assert got == expected, (v, slips)

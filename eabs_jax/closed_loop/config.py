@@ -13,7 +13,10 @@ from eabs_jax.ts.premises import check_factorization
 REFERENCES = ("slip", "deceleration")
 CHECKPOINTS = ("none", "step", "segment")
 FRICTION_MODELS = ("reported", "estimated")
-SCALE_SLIPS = ("measured", "observer", "touchdown")
+SCALE_SLIPS = ("measured", "observer", "touchdown", "momentum")
+GUARD_SLIPS = ("controller", "momentum", "both")
+GUARD_RELEASES = ("reverse", "reference")
+FTC_SENSORS = ("observer", "momentum")
 #: Options of the runway-robust loop under development: friction estimated on line,
 #: anti-lock guard on.
 ROBUST = dict(friction="estimated", guard=True)
@@ -41,6 +44,22 @@ class LoopConfig(NamedTuple):
     evaluation start, Observer 2's after it at ``scale_tracking`` x the rate), while J1 stays
     below ``learn_gate`` times its threshold.  ``target_scale`` multiplies lambda* (below 1: a
     target that stays below the peak of curves steeper than the reported one).
+
+    Options that use the momentum wheel speed of :mod:`eabs_jax.estimation.momentum` (the
+    wheel speed the aircraft's momentum, the clamp force and the friction estimate imply, no
+    wheel-speed sensor; they need ``friction = "estimated"``): ``scheme = "momentum"`` (J1 on
+    the low-passed wheel-speed sensor residual against it), ``scale_slip = "momentum"``,
+    ``ftc_sensor = "momentum"`` (the controller's sensor correction is that residual instead of
+    Observer 2's f_s estimate), ``guard_slip`` (``"controller"``, ``"momentum"`` or
+    ``"both"``: which slip the guard reads), ``wheel_speed_bound`` (rad/s, 0 = off: the
+    controller's wheel speed is clipped to the momentum wheel speed +- the bound) and
+    ``sensor_fallback`` (after a J1 alarm the controller reads the momentum wheel speed alone).
+    ``guard_release``: ``"reverse"`` (``u = -i_max`` while released) or ``"reference"`` (the
+    clamp-force and motor-speed references go to zero and re-apply through the reference
+    filter); ``guard_hold`` (s) keeps the release that long after the condition clears.
+    ``brake_feedforward``: the friction estimate adds the quasi-static brake-torque friction
+    of the measured clamp force (:func:`eabs_jax.estimation.brake_friction`), so it leads the
+    fuselage deceleration instead of lagging it.
     """
 
     factorization: str = "paper"
@@ -57,6 +76,13 @@ class LoopConfig(NamedTuple):
     friction: str = "reported"
     guard: bool = False
     guard_margin: float = 0.1
+    guard_slip: str = "controller"
+    guard_release: str = "reverse"
+    guard_hold: float = 0.0
+    wheel_speed_bound: float = 0.0
+    ftc_sensor: str = "observer"
+    brake_feedforward: bool = False
+    sensor_fallback: bool = False
     friction_bandwidth: float = FRICTION_BANDWIDTH
     scale_rate: float = SCALE_RATE
     scale_slip: str = "measured"
@@ -91,6 +117,24 @@ class LoopConfig(NamedTuple):
                 and self.scale_tracking >= 0):
             raise ValueError("guard_margin, friction_bandwidth, scale_rate and learn_gate must "
                              "be > 0, target_scale in (0, 1], scale_tracking >= 0")
+        if self.guard_slip not in GUARD_SLIPS:
+            raise ValueError(f"unknown guard_slip {self.guard_slip!r}; choose one of "
+                             f"{GUARD_SLIPS}")
+        if self.ftc_sensor not in FTC_SENSORS:
+            raise ValueError(f"unknown ftc_sensor {self.ftc_sensor!r}; choose one of "
+                             f"{FTC_SENSORS}")
+        if ("momentum" in (self.scheme, self.ftc_sensor, self.scale_slip) or self.sensor_fallback
+                or self.guard_slip in ("momentum", "both")) \
+                and self.friction != "estimated":
+            raise ValueError('the momentum wheel speed (scheme, ftc_sensor, guard_slip or '
+                             'scale_slip "momentum") needs friction = "estimated"')
+        if self.guard_release not in GUARD_RELEASES:
+            raise ValueError(f"unknown guard_release {self.guard_release!r}; choose one of "
+                             f"{GUARD_RELEASES}")
+        if not self.wheel_speed_bound >= 0:
+            raise ValueError(f"wheel_speed_bound must be >= 0, got {self.wheel_speed_bound!r}")
+        if not self.guard_hold >= 0:
+            raise ValueError(f"guard_hold must be >= 0, got {self.guard_hold!r}")
         if self.scale_slip not in SCALE_SLIPS:
             raise ValueError(f"unknown scale_slip {self.scale_slip!r}; choose one of "
                              f"{SCALE_SLIPS}")

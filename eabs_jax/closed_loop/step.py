@@ -21,7 +21,9 @@ import jax.numpy as jnp
 from eabs_jax.closed_loop.config import LoopConfig, Scenario
 from eabs_jax.control import (ReferenceFilter, clamp_force_target, control_law,
                               reference_filter_rhs, reference_state, target_slip)
-from eabs_jax.estimation import FrictionEstimate, friction_estimate_rhs, scale_learning_rate
+from eabs_jax.estimation import (FrictionEstimate, MomentumEstimate, brake_friction,
+                                 friction_estimate_rhs, friction_value, momentum_rhs,
+                                 momentum_wheel_speed, scale_learning_rate)
 from eabs_jax.evaluation import Evaluation, WindowState, residual_energy, window_update
 from eabs_jax.faults import fault_signal, latch
 from eabs_jax.gains import GainSet
@@ -33,6 +35,10 @@ from eabs_jax.ts import (TSModel, estimated_premises, measurement, membership_we
                          state_matrix, state_matrix_times)
 from eabs_jax.ts.premises import inside_box, saturate_premises
 from eabs_jax.tyre import friction_coefficient
+
+
+#: Error (rad/s) of the momentum wheel speed that the momentum guard allows for.
+MOMENTUM_SLIP_TOLERANCE = 10.0
 
 
 class LoopState(NamedTuple):
@@ -48,6 +54,10 @@ class LoopState(NamedTuple):
     friction: FrictionEstimate  # on-line friction estimate (held at its start value unless
                                 # config.friction = "estimated")
     J: jnp.ndarray        # (2,) residual evaluation [J1, J2] of the previous step
+    momentum: MomentumEstimate  # wheel speed from the aircraft's momentum (held unless
+                                # config.friction = "estimated")
+    guard_hold: jnp.ndarray  # () time (s) the anti-lock guard keeps the brake released
+    sensor_failed: jnp.ndarray  # () bool: J1 alarmed, the wheel-speed sensor is set aside
 
 
 class StepSignals(NamedTuple):
@@ -73,6 +83,7 @@ class StepSignals(NamedTuple):
     guard: jnp.ndarray    # () anti-lock guard releasing the brake this step
     mu_true: jnp.ndarray  # () friction the true runway returns at the true slip (-)
     mu_peak: jnp.ndarray  # () peak friction of the true runway curve (-)
+    w_momentum: jnp.ndarray  # () wheel speed from the aircraft's momentum (rad/s)
 
 
 class Loop(NamedTuple):
@@ -104,6 +115,25 @@ def premise_terms(xcheck, loop: Loop, scale):
     return state_matrix(theta, p, fact), membership_weights(theta, box)
 
 
+def guard_releases(slip_controller, slip_momentum, v_f, slip_star, cfg: LoopConfig, p: Params):
+    """Anti-lock guard condition: the slip read by ``cfg.guard_slip`` exceeds the target.
+
+    ``controller``: the controller's slip estimate above ``lambda* + guard_margin``.
+    ``momentum``: the momentum slip (:mod:`eabs_jax.estimation.momentum`, no wheel-speed
+    sensor) above ``lambda* + guard_margin + R w_tol / v``; the last term is the momentum wheel
+    speed's error ``w_tol`` (:data:`MOMENTUM_SLIP_TOLERANCE`) in slip units, which grows as the
+    aircraft slows.  ``both``: either.
+    """
+    controller = slip_controller > slip_star + cfg.guard_margin
+    momentum = slip_momentum > (slip_star + cfg.guard_margin
+                                + p.R * MOMENTUM_SLIP_TOLERANCE / jnp.maximum(v_f, p.v_L))
+    if cfg.guard_slip == "controller":
+        return controller
+    if cfg.guard_slip == "momentum":
+        return momentum
+    return controller | momentum
+
+
 def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_step):
     """Advance one step ``k``; returns (new state, StepSignals at the step start).
 
@@ -123,10 +153,24 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
     y = measurement(x, fs, noise, model)
     xcheck1 = state.z1 + gains.Q @ y
     xcheck2 = state.z2 + gains.Q @ y
+    v_f = jnp.clip(state.friction.v_f, model.box.lower[0], model.box.upper[0])
+    w_momentum = momentum_wheel_speed(state.momentum, state.friction.v_f, p)
+    slip_momentum = wheel_slip(v_f, w_momentum, p.R)
     x_hat = xcheck2[:4] if cfg.ftc else y
+    if cfg.ftc and cfg.ftc_sensor == "momentum":
+        x_hat = x_hat.at[1].set(y[1] - state.momentum.fs)
+    if cfg.ftc and cfg.sensor_fallback:
+        # after a sensor alarm the controller reads the momentum wheel speed alone
+        x_hat = x_hat.at[1].set(jnp.where(state.sensor_failed, w_momentum, x_hat[1]))
+    if cfg.ftc and cfg.wheel_speed_bound > 0:
+        # the fault-corrected wheel speed stays within what the momentum supports
+        bound = cfg.wheel_speed_bound
+        x_hat = x_hat.at[1].set(jnp.clip(x_hat[1], w_momentum - bound, w_momentum + bound))
     fa_comp = state.fa_hat if cfg.ftc else jnp.zeros_like(state.fa_hat)
     estimating = cfg.friction == "estimated"
-    mu_hat, scale = state.friction.mu_hat, state.friction.scale
+    brake = (brake_friction(y[2], state.friction.v_f, p) if cfg.brake_feedforward
+             else jnp.zeros(()))
+    mu_hat, scale = friction_value(state.friction, brake), state.friction.scale
     A_c, alpha_c = premise_terms(x_hat, loop, scale)
     alpha_o1 = premise_terms(xcheck1, loop, scale)[1]
     v_hat = jnp.clip(x_hat[0], model.box.lower[0], model.box.upper[0])
@@ -135,11 +179,20 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
     slip_star = target_slip(cfg.reference, sc.target, v_hat, p, loop.peak_slip)
     if cfg.target_scale != 1.0:
         slip_star = cfg.target_scale * slip_star
+    triggered = jnp.asarray(cfg.guard) & guard_releases(slip_hat, slip_momentum, v_f,
+                                                        slip_star, cfg, p)
+    guard = triggered | (state.guard_hold > 0.0)
+    guard_hold = jnp.where(triggered, cfg.guard_hold, jnp.maximum(state.guard_hold - dt, 0.0))
     Pa_star = clamp_force_target(v_hat, dv_hat, slip_star, p, scale if estimating else None)
+    if cfg.guard and cfg.guard_release == "reference":
+        Pa_star = jnp.where(guard, 0.0, Pa_star)
     x_r, dwm_r = reference_state(v_hat, slip_star, state.ref, Pa_star, sc.reference_bandwidth, p)
+    if cfg.guard and cfg.guard_release == "reference":
+        # release: track zero clamp force and motor speed now, re-apply through the filter
+        x_r = jnp.where(guard, x_r.at[2:].set(0.0), x_r)
+        dwm_r = jnp.where(guard, 0.0, dwm_r)
     u = control_law(x_hat, x_r, dwm_r, fa_comp, alpha_c, gains.K, A_c, model.B, model.H, p)
-    guard = jnp.asarray(cfg.guard) & (slip_hat > slip_star + cfg.guard_margin)
-    if cfg.guard:
+    if cfg.guard and cfg.guard_release == "reverse":
         u = jnp.where(guard, -p.i_max, u)
     fa = fault_signal(sc.actuator, t, command=u)
 
@@ -147,13 +200,14 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
     # (scale_slip "measured": always, "touchdown": before the evaluation start), from
     # Observer 2's fault-corrected slip otherwise
     ev = loop.evaluation
-    trusted = (t < ev.start if cfg.scale_slip == "touchdown"
+    touchdown = t < ev.start
+    trusted = (touchdown if cfg.scale_slip == "touchdown"
                else jnp.asarray(cfg.scale_slip == "measured"))
     rate = scale_learning_rate(t, state.J[0], ev.thresholds[0], ev.start, cfg.scale_rate,
                                cfg.scale_tracking, cfg.learn_gate)
 
     def rhs(tt, s):
-        xs, z1, z2, fa_hat, ref, fr = s
+        xs, z1, z2, fa_hat, ref, fr, mom = s
         fs_t = fault_signal(sc.sensor, tt, true_value=xs[1], latched=latched)
         fa_t = fault_signal(sc.actuator, tt, command=u)
         ys = measurement(xs, fs_t, noise, model)
@@ -165,22 +219,33 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
                                  model.H)
         dx = plant_rhs(tt, xs, u + jnp.sum(model.H[0] * fa_t), p, tau, cfg.load_transfer)
         lo, hi = model.box.lower[0], model.box.upper[0]
-        slip_source = jnp.where(trusted, wheel_slip(jnp.clip(ys[0], lo, hi), ys[1], p.R),
-                                wheel_slip(jnp.clip(xc2[0], lo, hi), xc2[1], p.R))
-        dfr = (friction_estimate_rhs(fr, ys[0], slip_source, p, cfg.friction_bandwidth, rate)
-               if estimating else jax.tree_util.tree_map(jnp.zeros_like, fr))
-        return dx, dz1, dz2, dfa, reference_filter_rhs(ref, Pa_star, sc.reference_bandwidth), dfr
+        if cfg.scale_slip == "momentum":
+            slip_source = wheel_slip(jnp.clip(fr.v_f, lo, hi),
+                                     momentum_wheel_speed(mom, fr.v_f, p), p.R)
+        else:
+            slip_source = jnp.where(trusted, wheel_slip(jnp.clip(ys[0], lo, hi), ys[1], p.R),
+                                    wheel_slip(jnp.clip(xc2[0], lo, hi), xc2[1], p.R))
+        if estimating:
+            brake_t = (brake_friction(ys[2], fr.v_f, p) if cfg.brake_feedforward
+                       else jnp.zeros(()))
+            dfr = friction_estimate_rhs(fr, ys[0], slip_source, p, cfg.friction_bandwidth, rate,
+                                        brake=brake_t)
+            dmom = momentum_rhs(mom, fr.v_f, ys[1], ys[2], touchdown, p)
+        else:
+            dfr, dmom = jax.tree_util.tree_map(jnp.zeros_like, (fr, mom))
+        return (dx, dz1, dz2, dfa, reference_filter_rhs(ref, Pa_star, sc.reference_bandwidth),
+                dfr, dmom)
 
-    s0 = (x, state.z1, state.z2, state.fa_hat, state.ref, state.friction)
-    x1, z1, z2, fa_hat, ref, fr = integrate(rhs, t, s0, dt)
+    s0 = (x, state.z1, state.z2, state.fa_hat, state.ref, state.friction, state.momentum)
+    x1, z1, z2, fa_hat, ref, fr, mom = integrate(rhs, t, s0, dt)
     active = x[0] > p.v_L
-    stepped = (project_state(x1), z1, z2, fa_hat, ref, fr)
-    x1, z1, z2, fa_hat, ref, fr = jax.tree_util.tree_map(
+    stepped = (project_state(x1), z1, z2, fa_hat, ref, fr, mom)
+    x1, z1, z2, fa_hat, ref, fr, mom = jax.tree_util.tree_map(
         lambda new, old: jnp.where(active, new, old), stepped, s0)
 
     energy = residual_energy(cfg.scheme, xcheck2[4:], state.fa_hat,
                              output_residual(y, xcheck1, model.C, model.G),
-                             output_residual(y, xcheck2, model.C, model.G))
+                             output_residual(y, xcheck2, model.C, model.G), state.momentum.fs)
     window, J = window_update(state.window, energy, k, dt, loop.evaluation.window, cfg.window,
                               active=active)
 
@@ -196,5 +261,7 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
         premises_inside=inside_box(raw_theta, model.box, rtol=1e-9), active=active,
         mu_hat=mu_hat, guard=guard,
         mu_true=friction_coefficient(wheel_slip(x[0], jnp.maximum(x[1], 0.0), p.R), p.runway),
-        mu_peak=loop.peak_friction)
-    return LoopState(x1, z1, z2, fa_hat, ref, latched, window, fr, J), signals
+        mu_peak=loop.peak_friction, w_momentum=w_momentum)
+    sensor_failed = state.sensor_failed | ((t >= ev.start) & (J[0] > ev.thresholds[0]))
+    return (LoopState(x1, z1, z2, fa_hat, ref, latched, window, fr, J, mom, guard_hold,
+                      sensor_failed), signals)

@@ -1,7 +1,12 @@
 """On-line estimation of the tyre-runway friction from what the aircraft measures."""
 from eabs_jax.estimation.friction import (FRICTION_BANDWIDTH, SCALE_RATE, FrictionEstimate,
-                                          friction_estimate_init, friction_estimate_rhs,
+                                          brake_friction, friction_estimate_init,
+                                          friction_estimate_rhs, friction_value,
                                           scale_learning_rate)
+from eabs_jax.estimation.momentum import (TRUST_GAIN, MomentumEstimate, momentum_init,
+                                          momentum_ratio, momentum_rhs, momentum_wheel_speed)
 
-__all__ = ["FRICTION_BANDWIDTH", "FrictionEstimate", "SCALE_RATE", "friction_estimate_init",
-           "friction_estimate_rhs", "scale_learning_rate"]
+__all__ = ["FRICTION_BANDWIDTH", "FrictionEstimate", "SCALE_RATE", "brake_friction",
+           "friction_value", "friction_estimate_init",
+           "friction_estimate_rhs", "scale_learning_rate", "TRUST_GAIN", "MomentumEstimate",
+           "momentum_init", "momentum_ratio", "momentum_rhs", "momentum_wheel_speed"]

@@ -27,7 +27,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from eabs_jax.params import Params
-from eabs_jax.plant import aero_drag, gear_loads, residual_thrust
+from eabs_jax.plant import aero_drag, clamp_force, gear_loads, residual_thrust
 from eabs_jax.tyre import magic_formula
 
 #: Default natural frequency omega (rad/s) of the estimate's error dynamics, damping 1/sqrt(2).
@@ -53,9 +53,23 @@ def friction_estimate_init(y_v) -> FrictionEstimate:
     return FrictionEstimate(jnp.asarray(y_v, float), zero, zero, zero, jnp.ones(()))
 
 
+def brake_friction(y_P, v, p: Params):
+    """Friction that balances the measured brake torque on a quasi-static wheel,
+    ``k_b Pa = mu n1 N1 R / n1`` (eq. (2) with ``dw/dt = 0``): the tyre force the clamp force
+    predicts, from a sensor that a wheel-speed fault does not reach."""
+    main, _ = gear_loads(jnp.maximum(v, p.v_L), 0.0, p)
+    return p.k_b * clamp_force(y_P) * p.n1 / (p.R * main)
+
+
+def friction_value(state: FrictionEstimate, brake=0.0):
+    """The friction estimate ``mu_hat`` (plus the brake-torque prediction ``brake`` when the
+    estimator runs with it, :func:`friction_estimate_rhs`)."""
+    return state.mu_hat + brake
+
+
 def friction_estimate_rhs(state: FrictionEstimate, y_v, slip, p: Params,
                           bandwidth=FRICTION_BANDWIDTH, scale_rate=SCALE_RATE,
-                          floor: float = 0.3) -> FrictionEstimate:
+                          floor: float = 0.3, brake=0.0) -> FrictionEstimate:
     """d/dt of :class:`FrictionEstimate`.
 
     ``v_f, mu_hat``: eq. (1)-(2) with ``mu_m`` estimated (module docstring); ``mu_hat``
@@ -65,17 +79,24 @@ def friction_estimate_rhs(state: FrictionEstimate, y_v, slip, p: Params,
     ``dc/dt = r (mu_hat - c mu_ref) / mu_ref`` (first order at rate ``r`` 1/s towards
     ``mu_hat / mu_ref``), updated only while ``mu_ref`` exceeds ``floor`` times the curve's
     peak (below, the brake is not applied enough to tell).
+
+    ``brake``: the brake-torque prediction :func:`brake_friction` (0: none).  With it the
+    estimated friction is ``brake + mu_hat`` and ``mu_hat`` only estimates the remainder, the
+    wheel's own inertia and damping torque, which is small and slow while the wheel is
+    modulated: a change of the clamp force (an actuator fault, the brake-force loop ringing at
+    the current limit) reaches the estimate without the observer's lag.
     """
     v = jnp.maximum(state.v_f, p.v_L)
-    main, nose = gear_loads(v, state.mu_hat, p)
+    mu = friction_value(state, brake)
+    main, nose = gear_loads(v, mu, p)
     innovation = y_v - state.v_f
-    dv = ((residual_thrust(v, p) - aero_drag(v, p) - p.mu_n * nose - state.mu_hat * main) / p.m
+    dv = ((residual_thrust(v, p) - aero_drag(v, p) - p.mu_n * nose - mu * main) / p.m
           + 2.0 * DAMPING * bandwidth * innovation)
     dmu = -(bandwidth**2 * p.m / main) * innovation
     ddmu_ref = (bandwidth**2 * (magic_formula(slip, p.nominal) - state.mu_ref)
                 - 2.0 * DAMPING * bandwidth * state.dmu_ref)
     informative = state.mu_ref > floor * p.nominal.D
-    dscale = jnp.where(informative, scale_rate * (state.mu_hat - state.scale * state.mu_ref)
+    dscale = jnp.where(informative, scale_rate * (mu - state.scale * state.mu_ref)
                        / jnp.where(informative, state.mu_ref, 1.0), 0.0)
     return FrictionEstimate(dv, dmu, state.dmu_ref, ddmu_ref, dscale)
 

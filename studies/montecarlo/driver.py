@@ -121,8 +121,10 @@ def make_runner(study: Study, gains, options: RunOptions) -> ChunkRunner:
 def thresholds_for(study: Study, runner: ChunkRunner, out: Path, progress: bool,
                    fingerprint: dict | None = None) -> dict:
     """Given, read from ``[thresholds] file`` / an earlier ``DIR/thresholds.json`` of the same
-    study (same fingerprint), or calibrated on fault-free runs of the same distribution
-    (written back)."""
+    study (same fingerprint), or calibrated on runs of the same distribution (written back):
+    fault-free runs, or (``calibrate_on = "healthy_channel"``) runs with the study's faults,
+    J1's peaks from the runs without a sensor fault and J2's from those without an actuator
+    fault."""
     spec = study.thresholds
     if spec.values is not None:
         return {"J1_th": spec.values[0], "J2_th": spec.values[1], "source": "config"}
@@ -133,7 +135,8 @@ def thresholds_for(study: Study, runner: ChunkRunner, out: Path, progress: bool,
     identity = {k: v for k, v in (fingerprint or {}).items() if k != "thresholds"}
     key = {"study": study.fingerprint(exclude=("n",)), "fingerprint": identity,
            "mode": spec.mode, "margin": spec.margin, "false_alarm_rate": spec.false_alarm_rate,
-           "calibration_runs": spec.calibration_runs}
+           "calibration_runs": spec.calibration_runs,
+           **({} if spec.calibrate_on == "fault_free" else {"calibrate_on": spec.calibrate_on})}
     path = out / "thresholds.json"
     if path.exists():
         try:
@@ -143,24 +146,38 @@ def thresholds_for(study: Study, runner: ChunkRunner, out: Path, progress: bool,
         if isinstance(saved, dict) and saved.get("key") == json.loads(json.dumps(key)):
             return {**saved, "source": "reused"}
     evaluation = default_evaluation(study.window, (np.inf, np.inf), study.eval_start)
-    peaks = []
+    fault_free = spec.calibrate_on == "fault_free"
+    peaks, healthy = [], []
     indices = np.arange(spec.calibration_runs)
     bar = _bar(progress, indices.size, "calibration")
     for part in storage.contiguous_runs(indices, runner.chunk_size):
         result = runner.run(base_key(study.seed, calibration=True), part, evaluation,
-                            fault_free=True)
+                            fault_free=fault_free)
         peaks.append(np.stack([result.metrics.peak_J1, result.metrics.peak_J2], axis=1))
+        healthy.append(np.stack([np.asarray(result.samples.sensor.kind) == 0,
+                                 np.asarray(result.samples.actuator.kind) == 0], axis=1))
         bar.update(part.size)
     bar.close()
-    peaks = np.concatenate(peaks)
-    finite = np.all(np.isfinite(peaks), axis=1)
-    if not finite.any():
-        raise ValueError("every calibration run produced NaN/inf J: no thresholds")
-    values = thresholds_from_peaks(peaks[finite], spec.mode, spec.margin, spec.false_alarm_rate)
+    peaks, healthy = np.concatenate(peaks), np.concatenate(healthy)
+    finite = np.isfinite(peaks)
+    values, counts, quantiles = [], [], {}
+    for channel in range(2):
+        use = healthy[:, channel] & finite[:, channel]
+        if not use.any():
+            raise ValueError(f"no calibration run with a healthy {('sensor', 'actuator')[channel]}"
+                             " channel and a finite J: no thresholds (raise "
+                             "[thresholds].calibration_runs)")
+        column = peaks[use, channel]
+        both = np.stack([column, column], axis=1)
+        values.append(thresholds_from_peaks(both, spec.mode, spec.margin,
+                                            spec.false_alarm_rate)[0])
+        counts.append(int(use.sum()))
+        for q in (50, 90, 99, 100):
+            quantiles.setdefault(f"q{q}", []).append(float(np.quantile(column, q / 100)))
     saved = {"J1_th": float(values[0]), "J2_th": float(values[1]), "key": key,
-             "calibration_runs": int(peaks.shape[0]), "excluded_nonfinite": int((~finite).sum()),
-             "peak_quantiles": {f"q{q}": np.quantile(peaks[finite], q / 100, axis=0).tolist()
-                                for q in (50, 90, 99, 100)}}
+             "calibration_runs": int(peaks.shape[0]),
+             "excluded_nonfinite": int((~np.all(finite, axis=1)).sum()),
+             "healthy_runs": counts, "peak_quantiles": quantiles}
     storage.write_json_atomic(saved, path)
     return {**saved, "source": "calibrated"}
 

@@ -38,11 +38,16 @@ SECTIONS = ("study", "loop", "gains", "params", "sample", "runway", "faults", "t
 STUDY_KEYS = ("name", "seed", "n", "t_final", "dt", "window", "eval_start", "memory_mb",
               "chunk_size", "lane_width", "reference_bandwidth")
 LOOP_KEYS = ("factorization", "scheme", "ftc", "load_transfer", "reference", "window", "friction",
-             "guard", "guard_margin", "friction_bandwidth", "scale_rate", "scale_slip",
+             "guard", "guard_margin", "guard_slip", "guard_release", "guard_hold", "wheel_speed_bound", "ftc_sensor", "brake_feedforward", "sensor_fallback",
+             "friction_bandwidth", "scale_rate", "scale_slip",
              "learn_gate", "target_scale", "scale_tracking")
 SAMPLE_KEYS = ("mass", "v0", "target", "noise_scale", "disturbance_scale")
 CHANNEL_KEYS = ("kind", "onset", "duration", "magnitude", "frequency", "edge")
-THRESHOLD_KEYS = ("mode", "margin", "false_alarm_rate", "calibration_runs", "values", "file")
+THRESHOLD_KEYS = ("mode", "margin", "false_alarm_rate", "calibration_runs", "calibrate_on",
+                  "values", "file")
+#: What the calibration runs draw: fault-free runs, or the study's own faults, each channel's
+#: threshold from the runs where that channel is healthy (the other channel may be faulty).
+CALIBRATE_ON = ("fault_free", "healthy_channel")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +58,7 @@ class ThresholdSpec:
     margin: float = 1.5
     false_alarm_rate: float = 0.01
     calibration_runs: int = 64
+    calibrate_on: str = "fault_free"
     values: tuple[float, float] | None = None
     file: str | None = None
 
@@ -179,7 +185,7 @@ def _int(value, where, low, high):
 
 def _loop(table, window, dt) -> LoopConfig:
     check_keys(table, LOOP_KEYS, "[loop]")
-    for key in ("ftc", "load_transfer", "guard"):
+    for key in ("ftc", "load_transfer", "guard", "brake_feedforward", "sensor_fallback"):
         if key in table and not isinstance(table[key], bool):
             raise ValueError(f"[loop].{key} must be true or false")
     for key in ("guard_margin", "friction_bandwidth", "scale_rate", "learn_gate", "target_scale"):
@@ -187,10 +193,11 @@ def _loop(table, window, dt) -> LoopConfig:
                              or not isinstance(table[key], (int, float))
                              or not math.isfinite(table[key]) or table[key] <= 0):
             raise ValueError(f"[loop].{key} must be a positive finite number, got {table[key]!r}")
-    tracking = table.get("scale_tracking", 0.0)
-    if (isinstance(tracking, bool) or not isinstance(tracking, (int, float))
-            or not math.isfinite(tracking) or tracking < 0):
-        raise ValueError(f"[loop].scale_tracking must be a finite number >= 0, got {tracking!r}")
+    for key in ("scale_tracking", "wheel_speed_bound", "guard_hold"):
+        value = table.get(key, 0.0)
+        if (isinstance(value, bool) or not isinstance(value, (int, float))
+                or not math.isfinite(value) or value < 0):
+            raise ValueError(f"[loop].{key} must be a finite number >= 0, got {value!r}")
     capacity = window_capacity(window, dt)
     return LoopConfig(**table, window_capacity=capacity, record_every=0).validated()
 
@@ -335,6 +342,10 @@ def _gains(table, base_dir) -> GainsSpec:
 
 def _thresholds(table, base_dir) -> ThresholdSpec:
     check_keys(table, THRESHOLD_KEYS, "[thresholds]")
+    calibrate_on = table.get("calibrate_on", "fault_free")
+    if calibrate_on not in CALIBRATE_ON:
+        raise ValueError(f"[thresholds].calibrate_on must be one of {CALIBRATE_ON}, got "
+                         f"{calibrate_on!r}")
     if "values" in table:
         values = table["values"]
         if not isinstance(values, list) or len(values) != 2:
@@ -351,7 +362,8 @@ def _thresholds(table, base_dir) -> ThresholdSpec:
     spec = ThresholdSpec(mode=mode, margin=_num(table, "margin", 1.5, "[thresholds]"),
                          false_alarm_rate=_num(table, "false_alarm_rate", 0.01, "[thresholds]"),
                          calibration_runs=_int(table.get("calibration_runs", 64),
-                                               "[thresholds].calibration_runs", 1, 10**7))
+                                               "[thresholds].calibration_runs", 1, 10**7),
+                         calibrate_on=calibrate_on)
     if mode == "sup" and not spec.margin >= 1.0:
         raise ValueError(f"[thresholds].margin must be >= 1, got {spec.margin}")
     if mode == "quantile" and not 0 < spec.false_alarm_rate < 1:

@@ -15,7 +15,12 @@ import numpy as np
 import pyarrow.parquet as pq
 
 HERE = Path(__file__).resolve().parent
-VARIANTS = ("paper", "robust", "robust5", "robust6", "robust2", "robust3", "robust4")
+VARIANTS = ("paper", "robust", "robust5", "robust6", "robust2", "robust3", "robust4",
+            "momentum_guard", "momentum_guard_measured_learning", "momentum_residual",
+            "momentum_residual_momentum_learning", "momentum_residual_wide_guard",
+            "momentum_residual_controller_guard", "healthy_channel_thresholds",
+            "brake_prediction", "brake_prediction_full_target", "guard_hold_fallback",
+            "speed_bound_fallback")
 
 
 def _rate(entry) -> str:
@@ -23,7 +28,7 @@ def _rate(entry) -> str:
 
 
 def main(root: Path) -> None:
-    rows = ["| variant | J1_th | false alarms | missed detections | isolation accuracy | "
+    rows = ["| variant | J1_th / J2_th | false alarms | missed detections | isolation accuracy | "
             "lock-up dry / wet / snow / ice | efficiency median (p5) |", "|---|---|---|---|---|---|---|"]
     for name in VARIANTS:
         out = root / f"out_{name}"
@@ -38,7 +43,7 @@ def main(root: Path) -> None:
                f"({np.quantile(table.anti_skid_efficiency, 0.05):.3f})"
                if "anti_skid_efficiency" in table else "-")
         title = (HERE / f"{name}.toml").read_text().split('name = "')[1].split('"')[0]
-        rows.append(f"| {title} | {summary['thresholds'][0]:.3g} | "
+        rows.append(f"| {title} | {summary['thresholds'][0]:.3g} / {summary['thresholds'][1]:.3g} | "
                     f"{_rate(summary['false_alarm_rate'])} | "
                     f"{_rate(summary['missed_detection_rate'])} | "
                     f"{_rate(summary['isolation']['accuracy'])} | {locks} | {eff} |")
