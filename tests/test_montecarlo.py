@@ -13,7 +13,6 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -69,7 +68,7 @@ calibration_runs = 8
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
-    """Gains files for the four presets, the study file and a compilation cache."""
+    """Gains files for the four presets and the study file."""
     from synthesis import design_gains, save_gains
 
     root = tmp_path_factory.mktemp("mc")
@@ -83,9 +82,6 @@ def setup(tmp_path_factory):
         result = design_gains(params, "paper", design="theorem2", fa_update="paper")
         save_gains(gains_dir / f"{preset}.npz", result, params)
     (root / "study.toml").write_text(_toml(gains_dir))
-    cache = root / "jax_cache"
-    jax.config.update("jax_compilation_cache_dir", str(cache))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
     return root
 
 
@@ -94,8 +90,10 @@ def _toml(gains_dir) -> str:
 
 
 def _env(root):
-    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(root / "jax_cache"),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    """The CLI subprocesses inherit the session's persistent compilation cache (conftest.py),
+    so they load the programs the in-process reference run compiled instead of compiling
+    them again (the cache returns the executable of an identical program)."""
+    env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
     return env
 
