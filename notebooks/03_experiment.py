@@ -31,9 +31,10 @@
 # Thresholds are `sup` of J over fault-free runs with other noise seeds, times a margin of 1.5
 # (`studies.reproduce.run_reproduction`, the engine of `eabs reproduce`). Each scenario runs
 # with fault compensation (`ftc`) and without it (the same law with `fa_hat = 0` and the raw
-# measurement). With `EABS_NB_SMALL=1` the horizon is 8 s (the faults of (a) end at 6 s),
-# 4 calibration runs and the `estimate` isolation scheme only; otherwise 14 s, 8 runs and both
-# schemes.
+# measurement). The horizon is the paper's 14 s. With `EABS_NB_SMALL=1`: 4 calibration runs
+# and the `estimate` isolation scheme only (the configuration of the test suite's closed-loop
+# reproduction, so from the suite this notebook loads its compiled programs from the
+# compilation cache); otherwise 8 runs and both schemes.
 
 # %%
 import jax
@@ -60,7 +61,7 @@ plt.switch_backend(_backend)
 
 SMALL = small_run()
 OUT = output_dir("eabs_nb03_")
-T_FINAL = 8.0 if SMALL else 14.0
+T_FINAL = 14.0
 OPTIONS = ReproduceOptions(t_final=T_FINAL, calibration_runs=4 if SMALL else 8,
                            schemes=("estimate",) if SMALL else ("estimate", "paper"))
 
@@ -93,12 +94,12 @@ save(fig, OUT / "faults.png")
 #
 # Gains from `design_gains` (paper factorisation, Theorem 3 two-step design; notebook 2).
 # `run_reproduction` calibrates the thresholds per isolation scheme, then runs every scenario
-# with and without FTC, recording every 10th step.
+# with and without FTC, recording every 20th step (enough for the 0.5 Hz slip oscillation).
 
 # %%
 gains = design_gains(p, OPTIONS.factorization, design=OPTIONS.design,
                      fa_update=OPTIONS.fa_update).gains
-result = run_reproduction(p, gains, OPTIONS, record=10)
+result = run_reproduction(p, gains, OPTIONS, record=20)
 summary, traces = result["summary"], result["traces"]
 for scheme, th in summary["thresholds"].items():
     print(f"scheme {scheme}: J1_th = {th['J1_th']:.4g}, J2_th = {th['J2_th']:.4g} "

@@ -28,8 +28,10 @@
 # * the LMI certificate of notebook 2 is re-checked for *perturbed* parameters with the
 #   synthesised `P`, `eps` and gains held fixed.
 #
-# With `EABS_NB_SMALL=1`: 8 runs of 4 s from low speed (so that the runs stop), one gradient
-# start of 2 steps; otherwise 32 runs and 2 starts x 4 steps.
+# With `EABS_NB_SMALL=1`: 4 runs of 4 s from low speed (so that the runs stop), one gradient
+# start of 2 steps; otherwise 32 runs and 2 starts x 4 steps. (4 runs is one lane of the
+# study's `lane_width = 4`, the width the 2 random falsification runs are padded to: the study
+# runs and the random runs are then one compiled batch.)
 
 # %%
 import json
@@ -66,7 +68,7 @@ plt.switch_backend(_backend)
 
 SMALL = small_run()
 OUT = output_dir("eabs_nb06_")
-N_RUNS, STARTS, STEPS, N_CERT = (8, 1, 2, 2000) if SMALL else (32, 2, 4, 100_000)
+N_RUNS, STARTS, STEPS, N_CERT = (4, 1, 2, 2000) if SMALL else (32, 2, 4, 100_000)
 #: Compiled JAX computations intermittently never complete on the CPU backend of jax 0.10 on
 #: the 2-core development machine (every worker thread idle, the caller waiting in
 #: `block_until_ready`; seen with and without async dispatch and multi-threaded Eigen, also
