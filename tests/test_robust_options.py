@@ -100,7 +100,10 @@ def test_momentum_wheel_speed_and_residual_ignore_the_runway_and_see_only_sensor
     curve) follows the true wheel speed on a runway 20 % weaker and 20 % steeper than reported,
     and a 6 rad/s wheel-speed bias does not move it; the momentum residual J1 stays at the
     noise level without a fault (the paper design's fault-free J1 on such runways reaches
-    tens to hundreds) and crosses 2.5 with the bias, while J2 stays quiet."""
+    tens to hundreds) and crosses 2.5 with the bias, while J2 stays quiet.  The loop is the
+    robust design of ``docs/results/robust/robust.toml``: after the J1 alarm the controller
+    reads the momentum wheel speed and lambda* moves to ``fallback_target_scale`` x lambda*
+    over ``FALLBACK_RAMP`` (1 s)."""
     from eabs_jax.faults import make_fault
 
     base = make_params(mu_U=1.3)
@@ -108,23 +111,40 @@ def test_momentum_wheel_speed_and_residual_ignore_the_runway_and_see_only_sensor
                                                        D=base.runway.D * 0.8))
     config = LoopConfig(record_every=10, friction="estimated", scheme="momentum",
                         ftc_sensor="momentum", guard=True, guard_slip="both",
-                        guard_release="reference", guard_margin=0.05)
+                        guard_release="reference", guard_margin=0.05, brake_feedforward=True,
+                        sensor_fallback=True, fallback_target_scale=0.5)
     bias = make_fault("bias", onset=4.0, magnitude=6.0, channel="sensor")
-    evaluation = default_evaluation(thresholds=(np.inf, np.inf), start=2.0)
+    evaluation = default_evaluation(thresholds=(2.5, np.inf), start=2.0)
     free, faulty = (simulate(params, wide_gains, make_scenario(sensor=f, target=0.1),
                              jax.random.PRNGKey(2), evaluation, dt=1e-3, t_final=6.0,
                              config=config) for f in (None, bias))
     for run in (free, faulty):
         t = np.asarray(run.trace.t)
         error = np.asarray(run.trace.w_momentum) - np.asarray(run.trace.x)[:, 1]
-        assert np.sqrt(np.mean(error[t > 1.0] ** 2)) < 3.0
-        assert np.sqrt(np.mean(error[t > 4.0] ** 2)) < 3.0
+        # well inside the 10 rad/s that the momentum guard allows for (MOMENTUM_SLIP_TOLERANCE)
+        assert np.sqrt(np.mean(error[t > 1.0] ** 2)) < 4.0
+        assert np.sqrt(np.mean(error[t > 4.0] ** 2)) < 4.0
         assert not bool(run.metrics.lockup)
     J_free, J_fault = np.asarray(free.trace.J), np.asarray(faulty.trace.J)
     t = np.asarray(free.trace.t)
     assert J_free[t > 2.0, 0].max() < 2.0
     assert J_fault[(t > 4.5), 0].min() > 2.5
-    assert J_fault[t > 2.0, 1].max() < 0.1
+    alarm = t[np.argmax(J_fault[:, 0] > 2.5)]
+    assert 4.0 < alarm < 4.5
+    # J2 quiet until the alarm; the switch to the momentum wheel speed is a transient of the
+    # actuator channel that stays below the robust study's J2 threshold (0.58)
+    assert J_free[t > 2.0, 1].max() < 0.1
+    assert J_fault[(t > 2.0) & (t < alarm), 1].max() < 0.1
+    assert J_fault[t > 2.0, 1].max() < 0.5
+    # the reference slip: lambda* until the alarm, half of it once the sensor is set aside
+    x_r = np.asarray(faulty.trace.x_r)
+    slip_ref = 1.0 - params.R * x_r[:, 1] / x_r[:, 0]
+    np.testing.assert_allclose(slip_ref[(t > 1.0) & (t < alarm)], 0.1, rtol=1e-9)
+    ramp = (t > alarm + 0.02) & (t < alarm + 0.98)
+    assert np.all(np.diff(slip_ref[ramp]) < 0) and np.all(slip_ref[ramp] > 0.05)
+    np.testing.assert_allclose(slip_ref[t > alarm + 1.02], 0.05, rtol=1e-9)
+    np.testing.assert_allclose(1.0 - params.R * np.asarray(free.trace.x_r)[t > 1.0, 1]
+                               / np.asarray(free.trace.x_r)[t > 1.0, 0], 0.1, rtol=1e-9)
 
 
 def test_guard_conditions_read_the_chosen_slip_and_widen_the_momentum_margin_at_low_speed():

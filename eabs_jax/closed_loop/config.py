@@ -53,7 +53,10 @@ class LoopConfig(NamedTuple):
     Observer 2's f_s estimate), ``guard_slip`` (``"controller"``, ``"momentum"`` or
     ``"both"``: which slip the guard reads), ``wheel_speed_bound`` (rad/s, 0 = off: the
     controller's wheel speed is clipped to the momentum wheel speed +- the bound) and
-    ``sensor_fallback`` (after a J1 alarm the controller reads the momentum wheel speed alone).
+    ``sensor_fallback`` (after a J1 alarm the controller reads the momentum wheel speed alone,
+    and lambda* moves to ``fallback_target_scale`` x lambda* over ``FALLBACK_RAMP`` seconds:
+    a degraded mode further below the peak, since the momentum wheel speed's error grows in
+    slip units as the aircraft slows).
     ``guard_release``: ``"reverse"`` (``u = -i_max`` while released) or ``"reference"`` (the
     clamp-force and motor-speed references go to zero and re-apply through the reference
     filter); ``guard_hold`` (s) keeps the release that long after the condition clears.
@@ -83,6 +86,7 @@ class LoopConfig(NamedTuple):
     ftc_sensor: str = "observer"
     brake_feedforward: bool = False
     sensor_fallback: bool = False
+    fallback_target_scale: float = 1.0
     friction_bandwidth: float = FRICTION_BANDWIDTH
     scale_rate: float = SCALE_RATE
     scale_slip: str = "measured"
@@ -114,9 +118,11 @@ class LoopConfig(NamedTuple):
             raise ValueError("checkpoint_segment must be >= 0 and unroll >= 1")
         if not (self.guard_margin > 0 and self.friction_bandwidth > 0 and self.scale_rate > 0
                 and self.learn_gate > 0 and 0 < self.target_scale <= 1
+                and 0 < self.fallback_target_scale <= 1
                 and self.scale_tracking >= 0):
             raise ValueError("guard_margin, friction_bandwidth, scale_rate and learn_gate must "
-                             "be > 0, target_scale in (0, 1], scale_tracking >= 0")
+                             "be > 0, target_scale and fallback_target_scale in (0, 1], "
+                             "scale_tracking >= 0")
         if self.guard_slip not in GUARD_SLIPS:
             raise ValueError(f"unknown guard_slip {self.guard_slip!r}; choose one of "
                              f"{GUARD_SLIPS}")

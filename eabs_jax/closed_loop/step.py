@@ -39,6 +39,8 @@ from eabs_jax.tyre import friction_coefficient
 
 #: Error (rad/s) of the momentum wheel speed that the momentum guard allows for.
 MOMENTUM_SLIP_TOLERANCE = 10.0
+#: Time (s) over which lambda* moves to its degraded value after a sensor alarm.
+FALLBACK_RAMP = 1.0
 
 
 class LoopState(NamedTuple):
@@ -57,7 +59,8 @@ class LoopState(NamedTuple):
     momentum: MomentumEstimate  # wheel speed from the aircraft's momentum (held unless
                                 # config.friction = "estimated")
     guard_hold: jnp.ndarray  # () time (s) the anti-lock guard keeps the brake released
-    sensor_failed: jnp.ndarray  # () bool: J1 alarmed, the wheel-speed sensor is set aside
+    fallback: jnp.ndarray  # () 0 until J1 alarms, then rising at 1 / FALLBACK_RAMP per s
+                           # to 1: the wheel-speed sensor is set aside (sensor_fallback)
 
 
 class StepSignals(NamedTuple):
@@ -161,7 +164,7 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
         x_hat = x_hat.at[1].set(y[1] - state.momentum.fs)
     if cfg.ftc and cfg.sensor_fallback:
         # after a sensor alarm the controller reads the momentum wheel speed alone
-        x_hat = x_hat.at[1].set(jnp.where(state.sensor_failed, w_momentum, x_hat[1]))
+        x_hat = x_hat.at[1].set(jnp.where(state.fallback > 0.0, w_momentum, x_hat[1]))
     if cfg.ftc and cfg.wheel_speed_bound > 0:
         # the fault-corrected wheel speed stays within what the momentum supports
         bound = cfg.wheel_speed_bound
@@ -179,6 +182,9 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
     slip_star = target_slip(cfg.reference, sc.target, v_hat, p, loop.peak_slip)
     if cfg.target_scale != 1.0:
         slip_star = cfg.target_scale * slip_star
+    if cfg.ftc and cfg.sensor_fallback and cfg.fallback_target_scale != 1.0:
+        # degraded mode: without the wheel-speed sensor, a target further below the peak
+        slip_star = (1.0 - (1.0 - cfg.fallback_target_scale) * state.fallback) * slip_star
     triggered = jnp.asarray(cfg.guard) & guard_releases(slip_hat, slip_momentum, v_f,
                                                         slip_star, cfg, p)
     guard = triggered | (state.guard_hold > 0.0)
@@ -262,6 +268,7 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
         mu_hat=mu_hat, guard=guard,
         mu_true=friction_coefficient(wheel_slip(x[0], jnp.maximum(x[1], 0.0), p.R), p.runway),
         mu_peak=loop.peak_friction, w_momentum=w_momentum)
-    sensor_failed = state.sensor_failed | ((t >= ev.start) & (J[0] > ev.thresholds[0]))
+    alarmed = (state.fallback > 0.0) | ((t >= ev.start) & (J[0] > ev.thresholds[0]))
+    fallback = jnp.where(alarmed, jnp.minimum(state.fallback + dt / FALLBACK_RAMP, 1.0), 0.0)
     return (LoopState(x1, z1, z2, fa_hat, ref, latched, window, fr, J, mom, guard_hold,
-                      sensor_failed), signals)
+                      fallback), signals)

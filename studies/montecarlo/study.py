@@ -38,9 +38,10 @@ SECTIONS = ("study", "loop", "gains", "params", "sample", "runway", "faults", "t
 STUDY_KEYS = ("name", "seed", "n", "t_final", "dt", "window", "eval_start", "memory_mb",
               "chunk_size", "lane_width", "reference_bandwidth")
 LOOP_KEYS = ("factorization", "scheme", "ftc", "load_transfer", "reference", "window", "friction",
-             "guard", "guard_margin", "guard_slip", "guard_release", "guard_hold", "wheel_speed_bound", "ftc_sensor", "brake_feedforward", "sensor_fallback",
+             "guard", "guard_margin", "guard_slip", "guard_release", "guard_hold",
+             "wheel_speed_bound", "ftc_sensor", "brake_feedforward", "sensor_fallback",
              "friction_bandwidth", "scale_rate", "scale_slip",
-             "learn_gate", "target_scale", "scale_tracking")
+             "learn_gate", "target_scale", "scale_tracking", "fallback_target_scale")
 SAMPLE_KEYS = ("mass", "v0", "target", "noise_scale", "disturbance_scale")
 CHANNEL_KEYS = ("kind", "onset", "duration", "magnitude", "frequency", "edge")
 THRESHOLD_KEYS = ("mode", "margin", "false_alarm_rate", "calibration_runs", "calibrate_on",
@@ -188,7 +189,8 @@ def _loop(table, window, dt) -> LoopConfig:
     for key in ("ftc", "load_transfer", "guard", "brake_feedforward", "sensor_fallback"):
         if key in table and not isinstance(table[key], bool):
             raise ValueError(f"[loop].{key} must be true or false")
-    for key in ("guard_margin", "friction_bandwidth", "scale_rate", "learn_gate", "target_scale"):
+    for key in ("guard_margin", "friction_bandwidth", "scale_rate", "learn_gate", "target_scale",
+                "fallback_target_scale"):
         if key in table and (isinstance(table[key], bool)
                              or not isinstance(table[key], (int, float))
                              or not math.isfinite(table[key]) or table[key] <= 0):

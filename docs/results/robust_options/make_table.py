@@ -1,6 +1,6 @@
 """Table of the runway-robust loop variants (``README.md`` beside this file).
 
-``python docs/results/robust_options/make_table.py OUT_ROOT`` reads ``OUT_ROOT/<variant>/``
+``python docs/results/robust_options/make_table.py OUT_ROOT`` reads ``OUT_ROOT/out_<variant>/``
 (the ``eabs montecarlo`` output of each ``<variant>.toml`` here: the same 400 samples) and
 prints the Markdown table; each variant's ``summary.json`` is copied next to its TOML.
 """
@@ -16,11 +16,8 @@ import pyarrow.parquet as pq
 
 HERE = Path(__file__).resolve().parent
 VARIANTS = ("paper", "robust", "robust5", "robust6", "robust2", "robust3", "robust4",
-            "momentum_guard", "momentum_guard_measured_learning", "momentum_residual",
-            "momentum_residual_momentum_learning", "momentum_residual_wide_guard",
-            "momentum_residual_controller_guard", "healthy_channel_thresholds",
-            "brake_prediction", "brake_prediction_full_target", "guard_hold_fallback",
-            "speed_bound_fallback")
+            "healthy_channel_thresholds", "brake_prediction", "brake_prediction_full_target",
+            "speed_bound_fallback", "quantile_thresholds", "sup_margin_125")
 
 
 def _rate(entry) -> str:

@@ -1,0 +1,70 @@
+"""Tables of the robustness study (``README.md`` beside this file).
+
+``python docs/results/robust/make_table.py OUT_DIR [OUT_DIR ...]`` reads each ``eabs
+montecarlo`` output folder (``summary.json`` and the run table) and prints, per design: the
+overall rates with their binomial 95 % intervals, per-runway-family lock-up and anti-skid
+efficiency, per-channel false alarms and detection per fault kind with the smallest fault
+size above which at least 95 % of the faults are detected (rad/s, rad/s per s, A, A/s, or the
+lost fraction).
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+
+def _rate(entry) -> str:
+    return (f"{entry['rate']:.4f} ({entry['k']}/{entry['n']}; "
+            f"{entry['ci'][0]:.4f}-{entry['ci'][1]:.4f})")
+
+
+def _fraction(values) -> str:
+    values = np.asarray(values, bool)
+    return f"{values.mean():.4f} ({values.sum()}/{values.size})"
+
+
+def smallest_detected_size(magnitude, detected, level: float = 0.95) -> float:
+    """Smallest |magnitude| m such that the faults of size >= m are detected in at least
+    ``level`` of the runs (NaN when no such m)."""
+    size, hit = np.abs(np.asarray(magnitude, float)), np.asarray(detected, bool)
+    order = np.argsort(size)[::-1]
+    rate = np.cumsum(hit[order]) / np.arange(1, size.size + 1)  # runs with size >= size[i]
+    ok = np.nonzero(rate >= level)[0]
+    return float(size[order][ok[-1]]) if ok.size else float("nan")
+
+
+def design_tables(out: Path) -> str:
+    summary = json.loads((out / "summary.json").read_text())
+    table = pq.read_table(sorted((out / "parts").rglob("*.parquet"))).to_pandas()
+    j1, j2 = summary["thresholds"]
+    lines = [f"### {out.name}", "",
+             f"J1_th / J2_th {j1:.3g} / {j2:.3g}; false alarms (fault-free runs) "
+             f"{_rate(summary['false_alarm_rate'])}; missed detections "
+             f"{_rate(summary['missed_detection_rate'])}; isolation accuracy "
+             f"{_rate(summary['isolation']['accuracy'])}; lock-up {_rate(summary['lockup_rate'])}",
+             "", "| runway family | runs | lock-up (95 % interval) | efficiency median | p5 |",
+             "|---|---|---|---|---|"]
+    for runway, rows in table.groupby("runway"):
+        eff = rows.anti_skid_efficiency
+        lines.append(f"| {runway} | {len(rows)} | {_rate(summary['by_runway'][runway]['lockup_rate'])}"
+                     f" | {np.median(eff):.3f} | {np.quantile(eff, 0.05):.3f} |")
+    lines += ["", "| channel | false alarms (runs without a fault on it) | detected, per fault kind |",
+              "|---|---|---|"]
+    for channel in ("sensor", "actuator"):
+        healthy = table[table[f"{channel}_kind"] == "none"]
+        faulty = table[table[f"{channel}_kind"] != "none"]
+        kinds = ", ".join(
+            f"{kind} {_fraction(rows[f'{channel}_detected'])}"
+            + ("" if kind == "stuck" else " (95 % from "
+               f"{smallest_detected_size(rows[f'{channel}_magnitude'], rows[f'{channel}_detected']):.3g})")
+            for kind, rows in faulty.groupby(f"{channel}_kind"))
+        lines.append(f"| {channel} | {_fraction(healthy[f'{channel}_false_alarm'])} | {kinds} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print("\n\n".join(design_tables(Path(arg)) for arg in sys.argv[1:]))
