@@ -41,7 +41,10 @@ def main(argv: list[str] | None = None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)  # float64 at the entry point, never at import
+    from studies.compilation_cache import enable_compilation_cache
     from studies.validation import check_args
+
+    enable_compilation_cache()  # a second invocation of the same study loads its programs
 
     args = build_parser().parse_args(argv)
     from studies import progress

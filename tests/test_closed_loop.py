@@ -136,10 +136,13 @@ def test_fault_free_peaks_are_the_peaks_of_the_single_calibration_runs(reproduct
 
 #: Regression fixture: ``docs/results/reproduce/summary.json`` (default options, 8 calibration
 #: runs) against this module's reproduction (4 calibration runs, same run key): the metrics
-#: that do not depend on the thresholds agree to REL (float64 rounding differences between
-#: machines and XLA versions), the alarm pattern exactly, detection times within 10 ms.
+#: that do not depend on the thresholds agree to REL, the alarm pattern exactly, detection times
+#: within 10 ms.  REL allows for another CPU: XLA's CPU code differs in the last bits between
+#: processor types (vector width, FMA contraction), and the noise-driven observers carry such a
+#: difference forward to about 1e-3 of a peak statistic (fault-free peak_fa_hat: 1.5e-3 on an
+#: AMD EPYC against the recording machine; 1e-6 or less on the same CPU type).
 COMMITTED = ROOT / "docs/results/reproduce/summary.json"
-REL = 1e-6
+REL = 5e-3
 THRESHOLD_FREE = ("fs_rms_error", "fa_rms_error", "peak_fs_hat", "peak_fa_hat", "peak_J1",
                   "peak_J2", "max_slip_after_1s", "stopping_distance", "stopping_time")
 

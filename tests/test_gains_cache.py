@@ -37,3 +37,18 @@ def test_cache_off(tmp_path, monkeypatch):
     from studies.gains_cache import cache_dir
 
     assert cache_dir() is None
+
+
+def test_compilation_cache_folder_follows_the_environment(tmp_path, monkeypatch):
+    from studies.compilation_cache import compilation_cache_dir
+
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.delenv("EABS_XLA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert compilation_cache_dir() == tmp_path / "eabs-jax" / "xla"
+    monkeypatch.setenv("EABS_XLA_CACHE_DIR", str(tmp_path / "mine"))
+    assert compilation_cache_dir() == tmp_path / "mine"
+    monkeypatch.setenv("EABS_XLA_CACHE_DIR", "off")
+    assert compilation_cache_dir() is None
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "jax"))
+    assert compilation_cache_dir() == tmp_path / "jax"

@@ -5,7 +5,8 @@ montecarlo`` output folder (``summary.json`` and the run table) and prints, per 
 overall rates with their binomial 95 % intervals, per-runway-family lock-up and anti-skid
 efficiency, per-channel false alarms and detection per fault kind with the smallest fault
 size above which at least 95 % of the faults are detected (rad/s, rad/s per s, A, A/s, or the
-lost fraction).
+lost fraction).  With ``--paired`` the first and the last folder are compared run by run as
+the FTC and the no-FTC loop on the same samples.
 """
 from __future__ import annotations
 
@@ -66,5 +67,33 @@ def design_tables(out: Path) -> str:
     return "\n".join(lines)
 
 
+def _runs(out: Path):
+    return pq.read_table(sorted((out / "parts").rglob("*.parquet"))).to_pandas() \
+        .set_index("run_index").sort_index()
+
+
+def paired_ftc(ftc: Path, no_ftc: Path) -> str:
+    """FTC against no FTC on the same samples (faulty runs): lock-ups that only the FTC loop
+    has, and the anti-skid efficiency difference (the friction used over the braking phase; the
+    8 s horizon ends before most landings stop, so it stands in for the stopping distance)."""
+    a, b = _runs(ftc), _runs(no_ftc)
+    assert a.index.equals(b.index) and np.allclose(a.mass, b.mass), "not the same samples"
+    faulty = (a.sensor_kind != "none") | (a.actuator_kind != "none")
+    lock_a, lock_b = a.lockup.astype(bool), b.lockup.astype(bool)
+    worse = (a.anti_skid_efficiency < b.anti_skid_efficiency - 0.01)[faulty]
+    return "\n".join([
+        f"### FTC ({ftc.name}) against no FTC ({no_ftc.name}), same samples", "",
+        f"lock-up: FTC {int(lock_a.sum())}, no FTC {int(lock_b.sum())}, FTC only "
+        f"{int((lock_a & ~lock_b).sum())}, no FTC only {int((lock_b & ~lock_a).sum())}; "
+        f"faulty runs where the FTC loop uses more than 1 % less friction: "
+        f"{_fraction(worse)}; median efficiency difference FTC - no FTC on faulty runs "
+        f"{np.median((a.anti_skid_efficiency - b.anti_skid_efficiency)[faulty]):+.4f}; "
+        f"isolation accuracy FTC {a.isolation_correct.mean():.4f}, no FTC "
+        f"{b.isolation_correct.mean():.4f}"])
+
+
 if __name__ == "__main__":
-    print("\n\n".join(design_tables(Path(arg)) for arg in sys.argv[1:]))
+    outs = [Path(arg) for arg in sys.argv[1:] if arg != "--paired"]
+    print("\n\n".join(design_tables(out) for out in outs))
+    if "--paired" in sys.argv:
+        print("\n" + paired_ftc(outs[0], outs[-1]))

@@ -1,0 +1,39 @@
+"""JAX's persistent compilation cache for the command line.
+
+``eabs`` switches it on at start-up (:func:`enable_compilation_cache`), in
+``~/.cache/eabs-jax/xla`` unless ``JAX_COMPILATION_CACHE_DIR`` or ``EABS_XLA_CACHE_DIR``
+(``off`` switches it off) say otherwise: a second invocation of the same study loads its
+compiled loop instead of compiling it again.  The cache returns the executable of an identical
+program, so results are unchanged.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def compilation_cache_dir() -> Path | None:
+    """The persistent XLA compilation cache of the command line: ``JAX_COMPILATION_CACHE_DIR``
+    when set, else ``EABS_XLA_CACHE_DIR`` (``off`` switches it off), else
+    ``~/.cache/eabs-jax/xla``."""
+    env = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if env:
+        return Path(env)
+    env = os.environ.get("EABS_XLA_CACHE_DIR")
+    if env is not None:
+        return None if env.strip().lower() in ("off", "0", "none", "") else Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "eabs-jax" / "xla"
+
+
+def enable_compilation_cache(min_compile_seconds: float = 1.0) -> Path | None:
+    """Switch JAX's persistent compilation cache on at :func:`compilation_cache_dir` for the
+    programs that take at least ``min_compile_seconds`` to compile; returns the folder."""
+    import jax
+
+    directory = compilation_cache_dir()
+    if directory is not None:
+        jax.config.update("jax_compilation_cache_dir", str(directory))
+        if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_seconds)
+    return directory
