@@ -344,7 +344,8 @@ class RegularisedObserverSDP:
                               "potential": f, "min_margin": margin})
 
     def _newton(self, x, F0s, As, mu, tol, max_iter):
-        """Damped Newton with Armijo backtracking on ``Phi`` at barrier weight ``mu``."""
+        """Damped Newton with Armijo backtracking on ``Phi`` at barrier weight ``mu``, full
+        (feasible) steps in the quadratic region ``dec < 1e-2 mu``."""
         f, g, H, _ = self._barrier(x, F0s, As, mu=mu)
         dec, it, best, stalled = np.inf, 0, np.inf, 0
         for it in range(1, max_iter + 1):
@@ -359,10 +360,16 @@ class RegularisedObserverSDP:
             best = min(best, dec)
             if stalled >= 3:
                 break
+            # Phi/mu is self-concordant: for lambda^2 = dec/mu < 1e-2 the full step stays
+            # interior and converges quadratically, and near rounding level the Armijo test
+            # compares values that differ in their last bits (it then failed and stopped
+            # Newton early, leaving re-solves as far from x* as the rounding of Phi allows);
+            # there only strict feasibility is required of a step
+            quadratic = dec < 1e-2 * mu
             t = 1.0
             while t > 1e-14:
                 fn = self._barrier(x + t * step, F0s, As, order=0, mu=mu)[0]
-                if np.isfinite(fn) and fn <= f - 0.25 * t * dec:
+                if np.isfinite(fn) and (quadratic or fn <= f - 0.25 * t * dec):
                     break
                 t *= 0.5
             else:
