@@ -115,6 +115,11 @@ def _hsolve(H, b):
     return d[:, None] * y if b.ndim == 2 else d * y
 
 
+def _interior(F0s, As, x) -> bool:
+    """Every ``F0 + A x`` strictly negative definite (``x`` strictly feasible)."""
+    return all(np.all(np.linalg.eigvalsh(-(F0 + A @ x)) > 0) for F0, A in zip(F0s, As))
+
+
 def _sym_from_vec(v, n):
     iu = np.triu_indices(n)
     M = jnp.zeros((n, n), v.dtype).at[iu].set(v)
@@ -315,9 +320,7 @@ class RegularisedObserverSDP:
             raise SynthesisError(self.spec.theorem, f"eps = {eps:g} is not above the "
                                                     f"feedthrough floor {self.floor:g}")
         F0s, As = self._affine(theta)
-        feasible = lambda z: all(np.all(np.linalg.eigvalsh(-(F0 + A @ z)) > 0)
-                                 for F0, A in zip(F0s, As))
-        warm = x0 is not None and feasible(np.asarray(x0))
+        warm = x0 is not None and _interior(F0s, As, np.asarray(x0))
         if not warm:
             x0 = self.feasible_start(theta)
         x = np.asarray(x0, float)
@@ -353,6 +356,12 @@ class RegularisedObserverSDP:
             dec = float(-g @ step)
             scale = max(1.0, abs(f))
             if dec < tol * scale:
+                # the step is still taken: a small decrement bounds the error only in the
+                # Hessian's norm, and a start this close (a warm start at the first-order
+                # prediction) can lie along its flat directions
+                if np.isfinite(self._barrier(x + step, F0s, As, order=0, mu=mu)[0]):
+                    x = x + step
+                    f, g, H, _ = self._barrier(x, F0s, As, mu=mu)
                 break
             # at rounding level the decrement stops falling quadratically (Theorem 2: it sits
             # near 1e-16): stop after 3 steps that do not halve it
@@ -391,13 +400,23 @@ class RegularisedObserverSDP:
         return W, V
 
     # ------------------------------------------------------------------ the layer
+    def warm_start(self, theta):
+        """Start for a re-solve at ``theta`` after the last solution: its first-order
+        prediction ``x* + dx*/dtheta (theta - theta_last)`` where that is strictly feasible,
+        else ``x*`` itself (``solve`` falls back to a cold start if neither is)."""
+        if self.last is None:
+            return None
+        theta = np.asarray(theta, float)
+        guess = self.last.x + self.last.dx_dtheta @ (theta - self.last.theta)
+        F0s, As = self._affine(theta)
+        return guess if _interior(F0s, As, guess) else self.last.x
+
     def cached_solve(self, theta) -> LayerSolution:
         key = tuple(np.asarray(theta, float).tolist())
         if key not in self._cache:
             if len(self._cache) > 16:
                 self._cache.clear()
-            x0 = None if self.last is None else self.last.x
-            self._cache[key] = self.solve(theta, x0=x0)
+            self._cache[key] = self.solve(theta, x0=self.warm_start(theta))
         self.last = self._cache[key]
         return self.last
 
@@ -446,43 +465,63 @@ def certify(sdp: RegularisedObserverSDP, sol: LayerSolution, margin: float = 1e-
 
 class TunedObserver:
     """The layer as the tuner's :class:`eabs_jax.tuning.optimize.ScalarSynthesis`: the tuned
-    subset ``names`` of :data:`SCALARS` (log space; the others stay at ``theta_full0``) ->
-    a ``GainSet`` with the layer's observer gains in place of the base ones.
+    subset ``names`` of the layer's scalars (:data:`SCALARS`, log space; the others stay at
+    ``theta_full0``) -> a ``GainSet`` with the layer's gains in place of the base ones.
 
     ``check`` solves the SDP and runs the independent certificate; any failure (no strictly
     feasible point, eps at the floor, Newton inaccurate, certificate failed) is a reason string
     (the tuner then rejects the step), never an accepted step.
     """
 
-    def __init__(self, sdp: RegularisedObserverSDP, base_gains, names=SCALARS, theta_full0=None,
-                 margin: float = 1e-7):
-        unknown = [n for n in names if n not in SCALARS]
+    scalars = SCALARS
+
+    def __init__(self, sdp, base_gains, names=None, theta_full0=None, margin: float = 1e-7):
+        names = self.scalars if names is None else names
+        unknown = [n for n in names if n not in self.scalars]
         if unknown or not names:
             raise ValueError(f"[lmi] tune: unknown scalar(s) {unknown or names}; choose from "
-                             f"{SCALARS}")
-        if sdp.spec.theorem == "theorem2" and float(base_gains.rho) != sdp.spec.rho:
-            raise ValueError(f"layer rho {sdp.spec.rho} differs from the gains' rho "
-                             f"{base_gains.rho}")
+                             f"{self.scalars}")
+        rho = self._layer_rho(sdp)
+        if rho is not None and float(base_gains.rho) != rho:
+            raise ValueError(f"layer rho {rho} differs from the gains' rho {base_gains.rho}")
         self.sdp, self.base, self.margin = sdp, base_gains, margin
         self.names = tuple(names)
-        self.index = np.array([SCALARS.index(n) for n in self.names])
-        self.theta_full0 = np.asarray(default_theta(1.0) if theta_full0 is None else theta_full0,
-                                      float)
+        self.index = np.array([self.scalars.index(n) for n in self.names])
+        self.theta_full0 = np.asarray(self._default_theta() if theta_full0 is None
+                                      else theta_full0, float)
         self._gains = sdp.gains_fn()
         self._verdicts: dict = {}
 
+    @staticmethod
+    def _layer_rho(sdp):
+        """The f_a self-term the layer's gains are designed for (None: no V gain)."""
+        return sdp.spec.rho if sdp.spec.theorem == "theorem2" else None
+
+    @staticmethod
+    def _default_theta():
+        return default_theta(1.0)
+
+    def _with_gains(self, gains):
+        """The base ``GainSet`` with the layer's gains ``gains`` in place."""
+        W, V = gains
+        if self.sdp.spec.theorem == "theorem1":
+            return self.base._replace(W1=W)
+        return self.base._replace(W2=W, V2=V)
+
+    def _failures(self, sol) -> list:
+        """The independent certificate's failures at ``sol`` (empty: certified)."""
+        cert = certify(self.sdp, sol, self.margin)
+        return [] if cert.passed else list(cert.failures)
+
     def full(self, theta):
-        """The full ``(log eps, log r)`` from the tuned subset (JAX, differentiable)."""
+        """The full scalar vector (log) from the tuned subset (JAX, differentiable)."""
         return jnp.asarray(self.theta_full0).at[self.index].set(theta)
 
     def initial(self) -> np.ndarray:
         return self.theta_full0[self.index]
 
     def gains(self, theta):
-        W, V = self._gains(self.full(theta))
-        if self.sdp.spec.theorem == "theorem1":
-            return self.base._replace(W1=W)
-        return self.base._replace(W2=W, V2=V)
+        return self._with_gains(self._gains(self.full(theta)))
 
     def solution(self, theta) -> LayerSolution:
         return self.sdp.cached_solve(np.asarray(self.full(jnp.asarray(theta, float))))
@@ -500,8 +539,8 @@ class TunedObserver:
             return str(err)
         if sol.status != "optimal":
             return f"Newton {sol.status} (decrement {sol.newton_decrement:.3g})"
-        cert = certify(self.sdp, sol, self.margin)
-        return None if cert.passed else f"certificate failed: {list(cert.failures)}"
+        failures = self._failures(sol)
+        return f"certificate failed: {failures}" if failures else None
 
     def observer_result(self, theta):
         """The certified :class:`synthesis.observer_design.ObserverResult` at ``theta`` (for a
