@@ -28,8 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from synthesis.differentiable import (LayerSolution, RegularisedObserverSDP, _hsolve,
-                                      _sym_from_vec)
+from synthesis.differentiable import (LayerSolution, RegularisedObserverSDP, TunedObserver,
+                                      _hsolve, _interior, _sym_from_vec)
 from synthesis.errors import SynthesisError
 from synthesis.lmi_blocks import thm4_data
 from synthesis.region import (Region, complement, default_controller_region, fixed_subspace,
@@ -40,6 +40,9 @@ from synthesis.theorem4 import (R_IDX, TRACKED, certify_theorem4, lmi1_reduced, 
 
 #: Scalars of the Theorem 4 layer (log space), in this order.
 SCALARS4 = ("gamma", "theta1", "theta2", "eps")
+#: The one-step point of the ``paper`` factorisation (:func:`synthesis.theorem4.solve_theorem4`):
+#: gamma, vartheta_1, vartheta_2, eps_4 (scaled).
+PAPER_POINT = (1.0, 100.0, 1.0, 1e6)
 
 
 @dataclass(frozen=True)
@@ -181,11 +184,9 @@ class Theorem4SDP(RegularisedObserverSDP):
     def solve(self, theta, x0=None, tol: float = 1e-18, max_iter: int = 200) -> LayerSolution:
         theta = np.asarray(theta, float).reshape(self.n_theta)
         F0s, As = self._affine(theta)
-        feasible = lambda z: all(np.all(np.linalg.eigvalsh(-(F0 + A @ z)) > 0)
-                                 for F0, A in zip(F0s, As))
-        warm = x0 is not None and feasible(np.asarray(x0))
+        warm = x0 is not None and _interior(F0s, As, np.asarray(x0))
         x = np.asarray(x0 if warm else self.feasible_start(theta), float)
-        if not feasible(x):
+        if not _interior(F0s, As, x):
             raise SynthesisError("Theorem 4", "the cvxpy start is not strictly feasible for "
                                               "the layer's constraints")
         stages = [self.spec.mu] if warm else [self.spec.mu * 10.0**k
@@ -246,3 +247,30 @@ def certify_layer(sdp: Theorem4SDP, sol: LayerSolution, margin: float = 1e-7):
 def sub_model(M: ScaledModel, rules) -> ScaledModel:
     """``M`` restricted to the vertices ``rules`` (small problems for checks)."""
     return dataclasses.replace(M, A=np.asarray(M.A)[list(rules)])
+
+
+class TunedTheorem4(TunedObserver):
+    """The Theorem 4 layer as the tuner's scalar synthesis: the tuned subset ``names`` of
+    :data:`SCALARS4` (log gamma, log vartheta_1, log vartheta_2, log eps_4 of (31)-(32); the
+    others stay at ``theta_full0``) -> the base ``GainSet`` with the layer's controller ``K``
+    and Observer 2 gains ``W2, V2``.  ``check`` rejects (reason string) an infeasible point, a
+    Newton solve short of its optimum, or a solution failing the independent certificate of
+    (40)-(41) and the pole regions (:func:`certify_layer`)."""
+
+    scalars = SCALARS4
+
+    @staticmethod
+    def _layer_rho(sdp):
+        return sdp.spec.rho
+
+    @staticmethod
+    def _default_theta():
+        return np.log(PAPER_POINT)
+
+    def _with_gains(self, gains):
+        K, W, V = gains
+        return self.base._replace(K=K, W2=W, V2=V)
+
+    def _failures(self, sol) -> list:
+        _, _, failures = certify_layer(self.sdp, sol, self.margin)
+        return list(failures)

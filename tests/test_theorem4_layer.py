@@ -1,7 +1,9 @@
 """The differentiable Theorem 4 layer: the barrier-regularised one-step (31)-(32) solves to
-Newton's optimum, its solution passes the independent certificate of (40)-(41), and the
+Newton's optimum, its solution passes the independent certificate of (40)-(41), the
 implicit derivatives of the SI gains (K, W, V) with respect to log gamma, log vartheta_1,
-log vartheta_2 and log eps_4 match central differences of re-solved SDPs.
+log vartheta_2 and log eps_4 match central differences of re-solved SDPs, and the layer as
+the tuner's scalar synthesis puts its gains in a GainSet, differentiably, and reports an
+infeasible point instead of accepting it.
 
 Two vertices of the ``paper`` model (the extremes of the rule grid) keep the cold solve
 short while the gains of different vertices stay coupled through the shared Pb, y_v, P2, P3.
@@ -15,10 +17,11 @@ import pytest
 
 from eabs_jax.params import make_params
 from synthesis.scaling import scaled_model
-from synthesis.theorem4_layer import SCALARS4, Theorem4SDP, certify_layer, sub_model
+from eabs_jax.gains import GainSet
+from synthesis.theorem4_layer import (PAPER_POINT, SCALARS4, Theorem4SDP, TunedTheorem4,
+                                      certify_layer, sub_model)
 
-#: The paper factorisation's one-step point (gamma, vartheta_1, vartheta_2, eps_4 scaled).
-THETA = np.log([1.0, 100.0, 1.0, 1e6])
+THETA = np.log(PAPER_POINT)
 H = 1e-3
 
 
@@ -74,3 +77,48 @@ def test_theorem4_gain_derivatives_match_central_differences_of_re_solves(j):
         for ref in (a, richardson):
             err = np.linalg.norm(d - ref) / np.linalg.norm(ref)
             assert err < 1e-3, (SCALARS4[j], name, err)
+
+
+def _tuned():
+    sdp, sol = layer()
+    n_q, n_u, n_x = sol.K.shape
+    n_xb, n_y = sol.W.shape[1:]
+    z = np.zeros
+    base = GainSet(z((n_xb, n_y)), z((n_xb, n_y)), z((n_q, n_xb, n_y)), z((n_q, n_xb, n_y)),
+                   z((n_q,) + sol.V.shape[1:]), z((n_q, n_u, n_x)), sdp.spec.rho)
+    return sdp, sol, TunedTheorem4(sdp, base, SCALARS4, sol.theta)
+
+
+def test_tuned_theorem4_gains_and_their_gradient_through_the_layer():
+    """``gains`` puts the layer's K, W, V into K, W2, V2 of the GainSet; the gradient of a gain
+    functional through the layer's custom VJP matches central differences of the layer's own
+    re-solves (warm-started at the prediction from the last solution)."""
+    sdp, sol, tuned = _tuned()
+    th0 = tuned.initial()
+    assert tuned.check(th0) is None
+    g = tuned.gains(jnp.asarray(th0))
+    for name, ref in (("K", sol.K), ("W2", sol.W), ("V2", sol.V)):
+        np.testing.assert_allclose(np.asarray(getattr(g, name)), ref, rtol=1e-12, atol=0)
+    assert not np.any(np.asarray(g.W1))                 # Observer 1 stays the base one
+    rng = np.random.default_rng(4)
+    C = {k: jnp.asarray(rng.normal(size=getattr(g, k).shape)) for k in ("K", "W2", "V2")}
+    f = lambda th: sum(jnp.sum(C[k] * getattr(tuned.gains(th), k)) for k in C)
+    grad = np.asarray(jax.grad(f)(jnp.asarray(th0)))
+    fd = []
+    for j in range(len(SCALARS4)):
+        e = np.zeros(len(SCALARS4))
+        e[j] = H
+        fd.append((float(f(jnp.asarray(th0 + e))) - float(f(jnp.asarray(th0 - e)))) / (2 * H))
+    fd = np.array(fd)
+    assert np.all(np.abs(grad - fd) <= 1e-3 * np.abs(fd)), (grad, fd)
+    assert sdp.last.status == "optimal"
+
+
+def test_tuned_theorem4_rejects_infeasible_scalars_and_unknown_names():
+    """eps_4 below the feedthrough bound of (31)-(32): no strictly feasible point, a reason
+    string for the tuner (never an accepted step); a name outside the four scalars: refused."""
+    sdp, sol, tuned = _tuned()
+    why = tuned.check(np.log([1.0, 100.0, 1.0, 1e-6]))
+    assert why is not None and "no strictly feasible point" in why, why
+    with pytest.raises(ValueError, match="radius"):
+        TunedTheorem4(sdp, tuned.base, ("gamma", "radius"))
