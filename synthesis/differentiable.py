@@ -492,6 +492,11 @@ class TunedObserver:
         self._gains = sdp.gains_fn()
         self._verdicts: dict = {}
 
+    @property
+    def observer(self) -> str:
+        """The design whose gains the layer replaces (``[lmi] observer``)."""
+        return self.sdp.spec.theorem
+
     @staticmethod
     def _layer_rho(sdp):
         """The f_a self-term the layer's gains are designed for (None: no V gain)."""

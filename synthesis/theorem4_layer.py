@@ -258,6 +258,7 @@ class TunedTheorem4(TunedObserver):
     (40)-(41) and the pole regions (:func:`certify_layer`)."""
 
     scalars = SCALARS4
+    observer = "theorem4"
 
     @staticmethod
     def _layer_rho(sdp):
@@ -274,3 +275,39 @@ class TunedTheorem4(TunedObserver):
     def _failures(self, sol) -> list:
         _, _, failures = certify_layer(self.sdp, sol, self.margin)
         return list(failures)
+
+    def theorem4_result(self, theta):
+        """The certified :class:`synthesis.theorem4.Theorem4Result` at ``theta`` (for a
+        ``DesignResult`` and its gains artifact)."""
+        from synthesis.theorem4 import Theorem4Result
+
+        sol = self.solution(theta)
+        margin, spectra, failures = certify_layer(self.sdp, sol, self.margin)
+        if failures:
+            raise SynthesisError("Theorem 4", f"layer solution not certified: {failures}")
+        gamma, th1, th2, eps4 = np.exp(sol.theta).tolist()
+        s = self.sdp.scaled_solution(sol.x)
+        scalars = {"gamma": gamma, "theta1": th1, "theta2": th2, "eps41": s["eps41"],
+                   "eps42": eps4 - s["eps41"], "mode": "differentiable layer",
+                   "lyapunov": "one-step", "gain_bound": s["gain_bound"]}
+        return Theorem4Result(sol.K, sol.W, sol.V, scalars, eps4, float(margin), [], spectra,
+                              0.0, sol.status, "solved")
+
+
+def certify_gains(sdp: Theorem4SDP, K, W, V, gamma, th1, th2, margin: float = 1e-7):
+    """Independent certificate of SI gains ``(K, W, V)`` alone (e.g. read from a file): (40)-(41)
+    re-solved for the Lyapunov matrices at these gains (:func:`synthesis.theorem4.
+    solve_at_gains`) and checked with the layer's regions by
+    :func:`synthesis.theorem4.certify_theorem4`.  Returns ``(margin, failures)``."""
+    from synthesis.scaling import scale_controller, scale_observer
+    from synthesis.theorem4 import solve_at_gains
+
+    M = sdp.M
+    K_s = scale_controller(M.scaling, np.asarray(K))
+    Gamma = np.concatenate(scale_observer(M.scaling, np.asarray(W), np.asarray(V)), axis=1)
+    sol, info = solve_at_gains(sdp.data, K_s, Gamma, gamma, th1, th2)
+    if sol is None:
+        return float("-inf"), [f"(40)-(41) at the gains: no solution ({info.status})"]
+    found, _, failures = certify_theorem4(M, sdp.data, sol, gamma, th1, th2, sdp.region_c,
+                                          sdp.region_o, margin)
+    return float(found), list(failures)

@@ -380,6 +380,22 @@ CASES = [
     ("tune-calibration-float", "tune",
      {"--config": tune_edit("calibration_runs = 16", "calibration_runs = 2.7")}, (),
      "calibration_runs"),
+    ("tune-lmi-observer-unknown", "tune",
+     {"--config": tune_edit("[initial]", '[lmi]\nobserver = "theorem5"\ntune = ["eps"]\n'
+                                        '[initial]')}, (), "[lmi] observer"),
+    ("tune-lmi-theorem4-scalar-unknown", "tune",
+     {"--config": tune_edit("[initial]", '[lmi]\nobserver = "theorem4"\n'
+                                        'tune = ["gamma", "vartheta1"]\n[initial]')}, (),
+     "[lmi] tune"),
+    ("tune-lmi-theorem4-theta1-negative", "tune",
+     {"--config": tune_edit("[initial]", '[lmi]\nobserver = "theorem4"\ntune = ["theta1"]\n'
+                                        'theta1 = -100.0\n[initial]')}, (), "[lmi] theta1"),
+    ("tune-lmi-theorem4-eps4-nan", "tune",
+     {"--config": tune_edit("[initial]", '[lmi]\nobserver = "theorem4"\ntune = ["eps"]\n'
+                                        'eps4 = nan\n[initial]')}, (), "[lmi] eps4"),
+    ("tune-lmi-theorem4-gamma-text", "tune",
+     {"--config": tune_edit("[initial]", '[lmi]\nobserver = "theorem4"\ntune = ["gamma"]\n'
+                                        'gamma = "one"\n[initial]')}, (), "[lmi] gamma"),
     # --- synth
     ("synth-eps-nan", "synth", {}, ("--eps", "nan"), "--eps"),
     ("synth-eps-negative", "synth", {}, ("--eps", "-1"), "--eps"),

@@ -19,7 +19,7 @@ from eabs_jax.params import make_params
 from synthesis.scaling import scaled_model
 from eabs_jax.gains import GainSet
 from synthesis.theorem4_layer import (PAPER_POINT, SCALARS4, Theorem4SDP, TunedTheorem4,
-                                      certify_layer, sub_model)
+                                      certify_gains, certify_layer, sub_model)
 
 THETA = np.log(PAPER_POINT)
 H = 1e-3
@@ -122,3 +122,15 @@ def test_tuned_theorem4_rejects_infeasible_scalars_and_unknown_names():
     assert why is not None and "no strictly feasible point" in why, why
     with pytest.raises(ValueError, match="radius"):
         TunedTheorem4(sdp, tuned.base, ("gamma", "radius"))
+
+
+def test_gains_alone_are_recertified_and_broken_gains_are_not():
+    """The artifact check: (40)-(41) re-solved for the Lyapunov matrices at the layer's SI
+    gains K, W, V (as read from a file) certify them; the observer gains with their sign
+    flipped do not."""
+    sdp, sol = layer()
+    gamma, th1, th2, _ = PAPER_POINT
+    margin, failures = certify_gains(sdp, sol.K, sol.W, sol.V, gamma, th1, th2)
+    assert not failures and margin > 0, (margin, failures)
+    margin, failures = certify_gains(sdp, sol.K, -sol.W, -sol.V, gamma, th1, th2)
+    assert failures, margin

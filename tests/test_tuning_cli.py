@@ -55,6 +55,10 @@ def _run(tmp_path, text):
     (("[initial]", "[lmi]\ntune = [\"gamma\"]\n[initial]"), "unknown or repeated"),
     (("[initial]", "[lmi]\ntune = [\"eps\"]\nobserver = \"theorem3\"\n[initial]"),
      "observer must be one of"),
+    (("[initial]", "[lmi]\ntune = [\"radius\"]\nobserver = \"theorem4\"\n[initial]"),
+     "known for observer 'theorem4'"),
+    (("[initial]", "[lmi]\ntune = [\"gamma\"]\nobserver = \"theorem4\"\ngamma = 0\n"
+                   "[initial]"), "[lmi] gamma must be > 0"),
     (("[initial]", "[guard]\nfa_guard = 0.9\n[initial]"), "fa_guard must be >= 1"),
     (("[initial]", "[guard]\nfa_guard = 1.05\nruns = 0\n[initial]"), "runs must be >= 1"),
     (("[initial]", "[guard]\nruns = 64\n[initial]"), "needs fa_guard"),
@@ -64,6 +68,21 @@ def test_bad_config_is_refused_before_any_work(tmp_path, capsys, edit, message):
     assert _run(tmp_path, TINY.replace(*edit)) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_theorem4_lmi_section_is_parsed():
+    """``observer = "theorem4"`` tunes (gamma, vartheta_1, vartheta_2, eps_4) of (31)-(32)
+    from the initial values of the section."""
+    import tomllib
+
+    from studies.tuning.tuning_file import parse_config
+
+    text = TINY.replace("[initial]", '[lmi]\nobserver = "theorem4"\n'
+                        'tune = ["gamma", "theta1", "theta2", "eps"]\ntheta1 = 1000.0\n'
+                        'eps4 = 1e4\n[initial]')
+    lmi = parse_config(tomllib.loads(text)).lmi
+    assert lmi.tune == ("gamma", "theta1", "theta2", "eps")
+    assert (lmi.gamma, lmi.theta1, lmi.theta2, lmi.eps4) == (1.0, 1000.0, 1.0, 1e4)
 
 
 def test_heldout_table_shows_the_lmi_ablation_column():

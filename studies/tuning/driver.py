@@ -19,36 +19,48 @@ TABLE = (("false_alarm", "false-alarm rate", ""), ("missed", "missed-detection r
 
 
 #: The observer each ``[lmi] observer`` layer designs.
-OBSERVERS = {"theorem1": "Observer 1 (Theorem 1)", "theorem2": "Observer 2 (Theorem 2)"}
+OBSERVERS = {"theorem1": "Observer 1 (Theorem 1)", "theorem2": "Observer 2 (Theorem 2)",
+             "theorem4": "controller and Observer 2 (Theorem 4, one step)"}
 
 
 def _keys(seed: int, tag: int, n: int):
     return jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), tag), n)
 
 
-def _certify_artifact(path, params, design, observer: str = "theorem1") -> dict:
-    """Reload the written artifact and re-run the independent check (:mod:`synthesis.certificate`
-    via ``certify_theorem1`` / ``certify_theorem2``) of the ``observer`` whose gains tuning may
-    have changed, on the gains read from the file; the other pieces report the certificate
-    their synthesis computed (``passed`` of each)."""
+def _certify_artifact(path, params, design, observer: str = "theorem1", layer=None) -> dict:
+    """Reload the written artifact and re-run the independent check of the ``observer`` whose
+    gains tuning may have changed, on the gains read from the file (``certify_theorem1`` /
+    ``certify_theorem2`` of :mod:`synthesis.certificate`; Theorem 4: (40)-(41) re-solved at the
+    file's K, W2, V2 and certified, :func:`synthesis.theorem4_layer.certify_gains` with the
+    ``layer``'s regions); the other pieces report the certificate their synthesis computed
+    (``passed`` of each)."""
     from synthesis import load_gains
     from synthesis.artifact import summarize_parts
     from synthesis.scaling import scaled_model
 
     gains, meta = load_gains(path, params=params, factorization=design.factorization)
     part, M = design.parts[observer], scaled_model(params, design.factorization)
-    if observer == "theorem1":
-        from synthesis.theorem1 import certify_theorem1
-        cert = certify_theorem1(M, np.asarray(gains.W1), part.P, part.eps, part.region, R=part.R)
+    if observer == "theorem4":
+        from synthesis.theorem4_layer import certify_gains
+        s = part.scalars
+        margin, failures = certify_gains(layer.sdp, gains.K, gains.W2, gains.V2, s["gamma"],
+                                         s["theta1"], s["theta2"])
+        passed = not failures
     else:
-        from synthesis.theorem2 import certify_theorem2
-        cert = certify_theorem2(M, np.asarray(gains.W2), np.asarray(gains.V2), part.P, part.eps,
-                                part.region, float(gains.rho), R=part.R)
+        if observer == "theorem1":
+            from synthesis.theorem1 import certify_theorem1
+            cert = certify_theorem1(M, np.asarray(gains.W1), part.P, part.eps, part.region,
+                                    R=part.R)
+        else:
+            from synthesis.theorem2 import certify_theorem2
+            cert = certify_theorem2(M, np.asarray(gains.W2), np.asarray(gains.V2), part.P,
+                                    part.eps, part.region, float(gains.rho), R=part.R)
+        margin, failures, passed = float(cert.lmi_margin), list(cert.failures), cert.passed
     parts = {k: bool(v.get("certified", False)) for k, v in summarize_parts(design).items()}
     return {"artifact": str(path), "content_hash": meta["content_hash"],
-            f"{observer}_recertified_from_file": bool(cert.passed),
-            f"{observer}_lmi_margin": float(cert.lmi_margin), "failures": list(cert.failures),
-            "parts_certified": parts, "passed": bool(cert.passed) and all(parts.values())}
+            f"{observer}_recertified_from_file": bool(passed),
+            f"{observer}_lmi_margin": float(margin), "failures": failures,
+            "parts_certified": parts, "passed": bool(passed) and all(parts.values())}
 
 
 def _observer_layer(config: TuneConfig, params, gains):
@@ -62,6 +74,11 @@ def _observer_layer(config: TuneConfig, params, gains):
     from synthesis.region import Region
     from synthesis.scaling import scaled_model
 
+    if lmi.observer == "theorem4":
+        from synthesis.theorem4_layer import Theorem4SDP, Theorem4Spec, TunedTheorem4
+        sdp4 = Theorem4SDP(scaled_model(params, "paper"), Theorem4Spec(rho=float(gains.rho)))
+        return TunedTheorem4(sdp4, gains, lmi.tune,
+                             np.log([lmi.gamma, lmi.theta1, lmi.theta2, lmi.eps4]))
     sdp = RegularisedObserverSDP(scaled_model(params, "paper"),
                                  LayerSpec(theorem=lmi.observer, decay=lmi.decay,
                                            rho=float(gains.rho)))
@@ -75,9 +92,19 @@ def _write_gains(out, params, design, layer, theta, certificate_log):
     from synthesis import save_gains
     from synthesis.design import DesignResult
 
-    observer = "theorem1" if layer is None else layer.sdp.spec.theorem
+    observer = "theorem1" if layer is None else layer.observer
     if layer is None:
         extra = {"tuning": "thresholds and t* only; gains unchanged by tuning"}
+    elif observer == "theorem4":
+        part = layer.theorem4_result(theta)
+        gains = design.gains._replace(K=jnp.asarray(part.K), W2=jnp.asarray(part.W),
+                                      V2=jnp.asarray(part.V))
+        design = DesignResult(gains, design.factorization, design.design, design.fa_update,
+                              {**design.parts, observer: part}, dict(design.times))
+        extra = {"tuning": f"{OBSERVERS[observer]} from the differentiable layer, tuned scalars "
+                           f"{list(layer.names)}",
+                 "lmi_scalars": {k: part.scalars[k] for k in ("gamma", "theta1", "theta2")}
+                 | {"eps4": part.eps}}
     else:
         obs = layer.observer_result(theta)
         gains = (design.gains._replace(W1=jnp.asarray(obs.W)) if observer == "theorem1" else
@@ -88,7 +115,7 @@ def _write_gains(out, params, design, layer, theta, certificate_log):
                            f"{list(layer.names)}", "lmi_scalars": {"eps": obs.eps,
                                                                     "radius": obs.region.radius}}
     save_gains(out / "gains.npz", design, params, extra=extra)
-    certificate = _certify_artifact(out / "gains.npz", params, design, observer)
+    certificate = _certify_artifact(out / "gains.npz", params, design, observer, layer)
     certificate_log(f"gains certificate: {'PASSED' if certificate['passed'] else 'FAILED'} "
                     f"({observer} re-certified from {out / 'gains.npz'}: "
                     f"{certificate[observer + '_recertified_from_file']}, margin "
@@ -142,23 +169,26 @@ def run_tuning(config: TuneConfig, out: Path, log=print) -> dict:
     params = make_params()
     # Theorem 2 assumes observer and controller designed apart: its layer replaces Observer 2
     # of the Theorem 2 design; Observer 1 (Theorem 1) is the same in both designs
-    tune_observer2 = bool(config.lmi.tune) and config.lmi.observer == "theorem2"
-    design_name = "theorem2" if tune_observer2 else "theorem3"
-    log(f"synthesising gains (paper factorisation, Theorem 1 + controller + "
-        f"{'Theorem 2' if tune_observer2 else 'Theorem 3'}) ...")
+    # Theorem 4 designs controller and Observer 2 in one step: its layer replaces both
+    tuned_design = config.lmi.observer if config.lmi.tune else None
+    design_name = tuned_design if tuned_design in ("theorem2", "theorem4") else "theorem3"
+    log(f"synthesising gains (paper factorisation, Theorem 1 + " + {
+        "theorem2": "controller + Theorem 2", "theorem4": "Theorem 4 one step"}.get(
+        design_name, "controller + Theorem 3") + ") ...")
     design = design_gains(params, "paper", design_name)
     layer = _observer_layer(config, params, design.gains)
     theta0 = None
     gains0 = design.gains
     if layer is not None:
         theta0 = layer.initial()
+        at = ", ".join(f"{k} = {v:g}" for k, v in
+                       zip(layer.scalars, np.exp(layer.theta_full0).tolist()))
         why = layer.check(theta0)
         if why is not None:
-            raise ValueError(f"[lmi] initial scalars eps = {config.lmi.eps}, radius = "
-                             f"{config.lmi.radius}: {why}")
+            raise ValueError(f"[lmi] initial scalars {at}: {why}")
         gains0 = layer.gains(jnp.asarray(theta0))
-        log(f"{OBSERVERS[config.lmi.observer]} from its layer at eps = {config.lmi.eps}, "
-            f"radius = {config.lmi.radius}; tuning {list(layer.names)}")
+        log(f"{OBSERVERS[config.lmi.observer]} from its layer at {at}; tuning "
+            f"{list(layer.names)}")
 
     _check_step(s.dt, gains0, params)
     out.mkdir(parents=True, exist_ok=True)

@@ -10,10 +10,13 @@ from studies.toml_files import read_toml
 from studies.validation import TRACE_MEMORY_MB, buffer_fits, number, step_and_horizon
 
 OPTIMIZERS = ("adam",)
-#: LMI scalars the differentiable observer layers can tune (synthesis.differentiable.SCALARS).
-LMI_SCALARS = ("eps", "radius")
-#: Observers with a differentiable layer (synthesis.differentiable.THEOREMS).
-LMI_OBSERVERS = ("theorem1", "theorem2")
+#: LMI scalars each differentiable layer can tune: synthesis.differentiable.SCALARS (eps of
+#: (18)/(25), observer disk radius) and synthesis.theorem4_layer.SCALARS4 (gamma, vartheta_1,
+#: vartheta_2, eps_4 of (31)-(32)).
+LMI_TUNABLE = {"theorem1": ("eps", "radius"), "theorem2": ("eps", "radius"),
+               "theorem4": ("gamma", "theta1", "theta2", "eps")}
+#: Observers with a differentiable layer.
+LMI_OBSERVERS = tuple(LMI_TUNABLE)
 
 
 @dataclass(frozen=True)
@@ -75,7 +78,10 @@ class LmiSection:
     ``observer = "theorem1"``: Observer 1 (W1, eq. (18)) in the Theorem 3 design; its residual
     reaches J only in the ``paper`` scheme.  ``"theorem2"``: Observer 2 (W2, V2, eq. (25)) in
     the Theorem 2 design (observer and controller designed apart, as Theorem 2 assumes); it
-    feeds J in both schemes.
+    feeds J in both schemes.  ``"theorem4"``: controller and Observer 2 (K, W2, V2) of the
+    one-step Theorem 4 design (31)-(32) (``synthesis.theorem4_layer``) at ``gamma``,
+    ``theta1`` (vartheta_1), ``theta2`` (vartheta_2) and ``eps4`` (eps_4, scaled units);
+    ``tune`` names them ``gamma``, ``theta1``, ``theta2``, ``eps``.
     """
 
     tune: tuple = ()
@@ -83,6 +89,10 @@ class LmiSection:
     eps: float = 4.56
     radius: float = 800.0         # 1/s, the default observer disk
     decay: float = 10.0           # 1/s
+    gamma: float = 1.0
+    theta1: float = 100.0
+    theta2: float = 1.0
+    eps4: float = 1e6
     max_shrink: int = 6
 
 
@@ -219,17 +229,19 @@ def _parse_guard(g: dict, study: StudySection, present: bool) -> GuardSection:
 
 
 def _parse_lmi(m: dict, study: StudySection) -> LmiSection:
+    observer = m.get("observer", "theorem1")
+    if not (isinstance(observer, str) and observer in LMI_OBSERVERS):
+        raise ValueError(f"[lmi] observer must be one of {LMI_OBSERVERS}, got {observer!r}")
+    known = LMI_TUNABLE[observer]
     tune = m.get("tune", [])
     if not (isinstance(tune, list) and all(isinstance(n, str) for n in tune)):
-        raise ValueError(f"[lmi] tune must be a list of names from {LMI_SCALARS}, got {tune!r}")
-    bad = sorted(set(tune) - set(LMI_SCALARS)) + sorted(n for n in set(tune) if tune.count(n) > 1)
+        raise ValueError(f"[lmi] tune must be a list of names from {known}, got {tune!r}")
+    bad = sorted(set(tune) - set(known)) + sorted(n for n in set(tune) if tune.count(n) > 1)
     if bad:
-        raise ValueError(f"[lmi] tune: unknown or repeated scalar(s) {bad}; known: {LMI_SCALARS}")
+        raise ValueError(f"[lmi] tune: unknown or repeated scalar(s) {bad}; known for "
+                         f"observer {observer!r}: {known}")
     m["tune"] = tuple(tune)
-    if m.get("observer", "theorem1") not in LMI_OBSERVERS:
-        raise ValueError(f"[lmi] observer must be one of {LMI_OBSERVERS}, got "
-                         f"{m['observer']!r}")
-    for key in ("eps", "radius", "decay"):
+    for key in ("eps", "radius", "decay", "gamma", "theta1", "theta2", "eps4"):
         if key in m:
             m[key] = _num("lmi", key, m[key], float, 0.0, open_low=key != "decay")
     if "max_shrink" in m:
