@@ -130,10 +130,14 @@ class LoopConfig(NamedTuple):
             raise ValueError(f"unknown ftc_sensor {self.ftc_sensor!r}; choose one of "
                              f"{FTC_SENSORS}")
         if ("momentum" in (self.scheme, self.ftc_sensor, self.scale_slip) or self.sensor_fallback
-                or self.guard_slip in ("momentum", "both")) \
+                or self.wheel_speed_bound > 0 or self.guard_slip in ("momentum", "both")) \
                 and self.friction != "estimated":
             raise ValueError('the momentum wheel speed (scheme, ftc_sensor, guard_slip or '
-                             'scale_slip "momentum") needs friction = "estimated"')
+                             'scale_slip "momentum", sensor_fallback, wheel_speed_bound) needs '
+                             'friction = "estimated"')
+        if self.fallback_target_scale != 1.0 and not self.sensor_fallback:
+            raise ValueError("fallback_target_scale applies after a sensor alarm only with "
+                             "sensor_fallback = true")
         if self.guard_release not in GUARD_RELEASES:
             raise ValueError(f"unknown guard_release {self.guard_release!r}; choose one of "
                              f"{GUARD_RELEASES}")

@@ -185,8 +185,8 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
     if cfg.ftc and cfg.sensor_fallback and cfg.fallback_target_scale != 1.0:
         # degraded mode: without the wheel-speed sensor, a target further below the peak
         slip_star = (1.0 - (1.0 - cfg.fallback_target_scale) * state.fallback) * slip_star
-    triggered = jnp.asarray(cfg.guard) & guard_releases(slip_hat, slip_momentum, v_f,
-                                                        slip_star, cfg, p)
+    triggered = (guard_releases(slip_hat, slip_momentum, v_f, slip_star, cfg, p) if cfg.guard
+                 else jnp.zeros((), bool))
     guard = triggered | (state.guard_hold > 0.0)
     guard_hold = jnp.where(triggered, cfg.guard_hold, jnp.maximum(state.guard_hold - dt, 0.0))
     Pa_star = clamp_force_target(v_hat, dv_hat, slip_star, p, scale if estimating else None)

@@ -89,6 +89,19 @@ MUTATIONS = [
                  "    fa_comp = jnp.zeros_like(state.fa_hat)\n")],
          tests=["tests/test_closed_loop.py::test_ftc_keeps_the_distance_and_damps_the_slip_"
                 "where_no_ftc_does_not"]),
+    dict(name="momentum wheel speed: brake torque left out",
+         defect="dxi/dt without the clamp-force torque k_b Pa: the momentum wheel speed drifts",
+         edits=[("eabs_jax/estimation/momentum.py",
+                 "(p.k_b * clamp_force(y_P) + p.B_w * w_tilde)", "(p.B_w * w_tilde)")],
+         tests=["tests/test_robust_options.py::test_momentum_wheel_speed_and_residual_ignore_"
+                "the_runway_and_see_only_sensor_faults"]),
+    dict(name="sensor fallback: target not degraded",
+         defect="after a J1 alarm lambda* stays at its full value",
+         edits=[("eabs_jax/closed_loop/step.py",
+                 "slip_star = (1.0 - (1.0 - cfg.fallback_target_scale) * state.fallback) * slip_star",
+                 "slip_star = slip_star")],
+         tests=["tests/test_robust_options.py::test_momentum_wheel_speed_and_residual_ignore_"
+                "the_runway_and_see_only_sensor_faults"]),
     dict(name="memberships: wrong bit order",
          defect="rule p gets the grades of rule p with its premise bits reversed",
          edits=[("eabs_jax/ts/membership.py",
