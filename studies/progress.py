@@ -182,6 +182,18 @@ def stage(desc: str, total: int | None = None, unit: str = "step",
         s.close()
 
 
+def note(text: str, enabled: bool = True) -> None:
+    """One line of information on stderr (through the command's plain-line ticker, stamped
+    with its clock, when there is one)."""
+    if not enabled:
+        return
+    ticker = _CURRENT[-1] if _CURRENT else None
+    if ticker is not None and ticker.enabled:
+        ticker.line(text)
+    else:
+        print(text, file=sys.stderr, flush=True)
+
+
 def wrote(paths: Iterable, stream=None) -> str:
     """Print (stdout) and return the last line of a command: ``wrote A, B, C``.
 

@@ -38,6 +38,7 @@ class ReproduceOptions:
     seed: int = 0
     target_slip: float = 0.1
     load_transfer: bool = False
+    controller: str = "continuous"   # LoopConfig.controller ("digital": sampled-data loop)
 
 
 def _float_or_none(value):
@@ -85,7 +86,7 @@ def run_reproduction(params: Params, gains, options: ReproduceOptions, record: i
     runs = Stage("scenario runs", len(options.schemes) * len(scenarios) * 2, "run", True)
     for scheme in options.schemes:
         config = LoopConfig(factorization=options.factorization, scheme=scheme,
-                            load_transfer=options.load_transfer,
+                            load_transfer=options.load_transfer, controller=options.controller,
                             window_capacity=int(options.window / options.dt) + 2)
         evaluation = default_evaluation(options.window, (np.inf, np.inf), options.eval_start)
         with stage(f"threshold calibration, scheme {scheme} ({options.calibration_runs} "

@@ -8,17 +8,30 @@ import os  # noqa: E402
 import shutil  # noqa: E402
 import tempfile  # noqa: E402
 
+#: Set in the worker processes of pytest-xdist (``-n 2`` in pyproject.toml): they inherit the
+#: session folders below from the controller, which made them and removes them at its exit.
+WORKER = "PYTEST_XDIST_WORKER" in os.environ
+
+
+def _session_folder(variable: str, prefix: str, replace: bool) -> str:
+    """A temporary folder for the whole test session in ``$variable`` (made here unless a
+    worker inherited it, or ``replace`` is false and the variable is already set)."""
+    if WORKER or (not replace and variable in os.environ):
+        return os.environ[variable]
+    os.environ[variable] = tempfile.mkdtemp(prefix=prefix)
+    atexit.register(shutil.rmtree, os.environ[variable], True)
+    return os.environ[variable]
+
+
 # One gains cache per test session (studies/gains_cache.py): never the user's ~/.cache, and a
 # fresh one each session so no test depends on an earlier session's artifacts.
-os.environ["EABS_CACHE_DIR"] = tempfile.mkdtemp(prefix="eabs-gains-cache-")
-atexit.register(shutil.rmtree, os.environ["EABS_CACHE_DIR"], True)
+_session_folder("EABS_CACHE_DIR", "eabs-gains-cache-", replace=True)
 
-# One persistent XLA compilation cache per test session, shared by this process, the CLI
+# One persistent XLA compilation cache per test session, shared by the workers, the CLI
 # subprocesses and the notebook kernels: a program compiled once (the same closed loop under
 # another wrapper, a notebook repeating a test's study) is loaded, not compiled again.  The
 # cache returns the executable of an identical program, so results are unchanged.
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="eabs-xla-cache-"))
+_session_folder("JAX_COMPILATION_CACHE_DIR", "eabs-xla-cache-", replace=False)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], True)
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)

@@ -172,7 +172,8 @@ def test_eabs_bench_quick_runs(tmp_path):
                 scipy_steps=3, diffrax_batches=[4], grad_batch=2, grad_steps=16, devices=[],
                 device_batch=4, device_steps=10, repeats=2, matmul_n=64, landing_steps=20,
                 unrolls=[], latency_calls=3, gains="standin", lane=2, lanes_batch=4,
-                lanes=[], grad_memory_batch=2, grad_memory_steps=0, grad_modes=["none"])
+                lanes=[], grad_memory_batch=2, grad_memory_steps=0, grad_modes=["none"],
+                variant_batches=[4])
     rc = main(["bench", "--quick", "--out", str(tmp_path), "--sizes", json.dumps(tiny)])
     assert rc == 0
     result = json.loads((tmp_path / "bench.json").read_text())
@@ -187,3 +188,10 @@ def test_eabs_bench_quick_runs(tmp_path):
     # lane sweeps and the full-horizon gradient are skipped at this size)
     assert "4" in result["throughput"]["results"]["eabs_jax_one_vmap"]
     assert result["grad"]["full_horizon_memory"] is None   # skipped at this size
+    # the loop variants of the quick mode (continuous and digital), paired, in the table
+    ratio = result["variants"]["ratios"]["digital_over_continuous"]["4"]
+    assert set(ratio) >= {"min", "median", "max"} and ratio["min"] > 0
+    assert set(result["variants"]["results"]) == {"continuous", "digital"}
+    from studies.bench.results import _variants
+
+    assert any(line.startswith("| 4 | ") for line in _variants(result))

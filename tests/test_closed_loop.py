@@ -2,6 +2,8 @@
 import json
 from pathlib import Path
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -166,13 +168,15 @@ def test_committed_reproduction_summary_is_reproduced(reproduction):
                     assert abs(ours[key] - ref[key]) <= 0.01, (name, ftc, key)
 
 
-def _short(dt, t_final=4.0):
+@functools.lru_cache(maxsize=None)
+def _short(dt, t_final=4.0, controller="continuous", precision="float64"):
     fa = make_fault("pulse", onset=2.0, duration=1.0, magnitude=-8.0, channel="actuator")
     fs = make_fault("oscillation", onset=1.5, magnitude=8.0, frequency=0.5)
     scenario = make_scenario(sensor=fs, actuator=fa, noise_scale=0.0, disturbance_scale=0.0)
     ev = default_evaluation(0.5, (0.5, 0.5), start=1.0)
     return simulate(PARAMS, gains(), scenario, jax.random.PRNGKey(1), ev, dt, t_final,
-                    LoopConfig(window_capacity=int(0.5 / dt) + 2))
+                    LoopConfig(window_capacity=int(0.5 / dt) + 2, controller=controller,
+                               precision=precision))
 
 
 def test_halving_dt_changes_metrics_by_less_than_one_percent():
@@ -185,6 +189,44 @@ def test_halving_dt_changes_metrics_by_less_than_one_percent():
     for name in ("sensor_detect_delay", "actuator_detect_delay"):
         a, b = float(getattr(coarse, name)), float(getattr(fine, name))
         assert abs(a - b) <= max(0.01 * abs(b), 2e-3), (name, a, b)   # within a coarse step
+
+
+def test_digital_controller_converges_to_the_continuous_loop():
+    """The sampled-data loop (observers and filters discrete at the sample period) at 1 ms
+    against the continuous loop at 0.5 ms: same alarms, delays within a sample, estimation
+    J and estimate peaks within 2 %, relative estimation errors within 0.5 % points; and its difference from the continuous loop at the same
+    step is a discretisation error that is small but not zero (the option takes effect)."""
+    digital, fine = _short(1e-3, controller="digital").metrics, _short(5e-4).metrics
+    coarse = _short(1e-3).metrics
+    for name in ("peak_J1", "peak_J2", "max_slip_after_1s", "peak_fs_hat", "peak_fa_hat"):
+        a, b = float(getattr(digital, name)), float(getattr(fine, name))
+        assert abs(a - b) <= 0.02 * abs(b), (name, a, b)
+    for name in ("fs_rms_error", "fa_rms_error"):   # relative errors of ~0.1-1 %
+        a, b = float(getattr(digital, name)), float(getattr(fine, name))
+        assert abs(a - b) <= 0.005, (name, a, b)
+    assert float(digital.peak_J2) != float(coarse.peak_J2)
+    for name in ("sensor_alarm", "actuator_alarm", "lockup"):
+        assert bool(getattr(digital, name)) == bool(getattr(fine, name)), name
+    for name in ("sensor_detect_delay", "actuator_detect_delay"):
+        a, b = float(getattr(digital, name)), float(getattr(fine, name))
+        assert abs(a - b) <= 2e-3, (name, a, b)
+
+
+def test_float32_loop_agrees_with_float64():
+    """The same run in float32: results come back as float64, alarms and delays identical,
+    J and estimate peaks within 0.1 %; it is a float32 run (the values are not bitwise the
+    float64 ones)."""
+    single, double = _short(1e-3, precision="float32").metrics, _short(1e-3).metrics
+    assert single.peak_J1.dtype == jnp.float64
+    for name in ("peak_J1", "peak_J2", "max_slip_after_1s", "peak_fs_hat", "peak_fa_hat",
+                 "stopping_time"):
+        a, b = float(getattr(single, name)), float(getattr(double, name))
+        assert abs(a - b) <= 1e-3 * abs(b) or (np.isnan(a) and np.isnan(b)), (name, a, b)
+    assert float(single.peak_J1) != float(double.peak_J1)
+    for name in ("sensor_alarm", "actuator_alarm", "lockup", "sensor_detect_delay",
+                 "actuator_detect_delay"):
+        a, b = float(getattr(single, name)), float(getattr(double, name))
+        assert abs(a - b) <= 1e-6 or (np.isnan(a) and np.isnan(b)), (name, a, b)
 
 
 def test_vmap_over_keys_matches_single_runs():

@@ -93,7 +93,11 @@ def workdir(tmp_path_factory):
 def test_montecarlo_example_runs_and_writes_report(workdir, monkeypatch, capsys):
     monkeypatch.chdir(workdir)
     assert main(["montecarlo", "--config", "study.toml", "--out", "mc", "--n", "4"]) == 0
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
+    # the compilation time in the log (tracing, then XLA or the persistent cache)
+    assert re.search(r"loop compiled: tracing \d+\.\d s, XLA compile \d+\.\d s \(",
+                     captured.err)
     assert out.strip().splitlines()[-1].startswith("wrote mc/")
     summary = json.loads((workdir / "mc" / "summary.json").read_text())
     assert summary["n_runs"] == 4

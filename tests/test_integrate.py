@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from eabs_jax.integrate import check_step, euler_step, rk4_step
+from eabs_jax.integrate import check_step, euler_step, rk4_step, sampled_data_step
 from eabs_jax.open_loop import (interpolated_stopping_metrics, simulate_open_loop,
                                 stopping_metrics)
 from eabs_jax.params import make_params
@@ -18,6 +18,40 @@ def test_rk4_step_exact_on_cubic():
     rhs = lambda t, x: jnp.array([3.0 * t**2])  # x = t^3: RK4 integrates it exactly
     np.testing.assert_allclose(rk4_step(rhs, 1.0, jnp.array([1.0]), 0.5), [1.5**3], rtol=1e-15)
     np.testing.assert_allclose(euler_step(rhs, 1.0, jnp.array([1.0]), 0.5), [2.5], rtol=1e-15)
+
+
+def _sampled_rhs(t, s):
+    """Plant x' = -2 x + c + sin t driven by a computer state c' = x - c (held by the plant)."""
+    x, c = s
+    return (-2.0 * x + c + jnp.sin(t), x - c)
+
+
+def test_sampled_data_step_is_euler_for_the_computer_and_rk4_for_the_held_plant():
+    t, s, dt = 0.3, (jnp.array(1.5), jnp.array(-0.5)), 0.2
+    x1, c1 = sampled_data_step(_sampled_rhs, t, s, dt)
+    np.testing.assert_allclose(c1, -0.5 + dt * (1.5 + 0.5), rtol=1e-15)   # Euler at t_k
+    held = lambda tt, x: _sampled_rhs(tt, (x, s[1]))[0]
+    np.testing.assert_allclose(x1, rk4_step(held, t, s[0], dt), rtol=1e-15)
+    x2, c2 = sampled_data_step(_sampled_rhs, t, s, dt, plant_substeps=2)
+    np.testing.assert_allclose(x2, rk4_step(held, t + dt / 2, rk4_step(held, t, s[0], dt / 2),
+                                            dt / 2), rtol=1e-15)
+    np.testing.assert_allclose(c2, c1, rtol=1e-15)
+
+
+def test_sampled_data_plant_is_fourth_order_with_the_computer_held():
+    """Exact solution of x' = -2 x + c0 + sin t over one sample: the error falls as h^5."""
+    t0, x0, c0, dt = 0.3, 1.5, -0.5, 0.4
+
+    def exact(h):
+        # x = A e^{-2 (t - t0)} + c0 / 2 + (2 sin t - cos t) / 5
+        particular = lambda tt: c0 / 2 + (2 * np.sin(tt) - np.cos(tt)) / 5
+        return (x0 - particular(t0)) * np.exp(-2 * h) + particular(t0 + h)
+
+    errors = [abs(float(sampled_data_step(_sampled_rhs, t0, (jnp.array(x0), jnp.array(c0)),
+                                          dt, plant_substeps=n)[0]) - exact(dt))
+              for n in (1, 2, 4, 8)]
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all(orders > 3.7), orders   # global order 4 over the sample (h = dt / n)
 
 
 def test_rk4_order_on_smooth_braking_segment():

@@ -140,6 +140,8 @@ def test_outputs(reference):
             "isolation", "truth", "stopping_distance", "lockup"} <= set(rows.columns)
     meta = json.loads((reference / "meta.json").read_text())
     assert meta["seed"] == 3 and len(meta["gains"]["hash"]) == 64
+    timing = meta["engine"]["compile_last_call"]   # one compilation, calibration and runs
+    assert timing["trace_s"] > 0 and timing["compile_s"] > 0
     assert set(meta["versions"]) >= {"jax", "numpy", "pyarrow"}
     thresholds = json.loads((reference / "thresholds.json").read_text())
     assert thresholds["J1_th"] > 0 and thresholds["J2_th"] > 0

@@ -165,3 +165,18 @@ def test_guard_conditions_read_the_chosen_slip_and_widen_the_momentum_margin_at_
         got = tuple(bool(guard_releases(slips[0], slips[1], v, star, cfg[name], p))
                     for name in ("controller", "momentum", "both"))
         assert got == expected, (v, slips)
+
+
+def test_robust_loop_constant_is_the_committed_robust_study_loop():
+    """``ROBUST_LOOP`` (what ``eabs bench`` and the GPU script time) is the ``[loop]`` of the
+    committed robustness study, key for key, the rest at the defaults."""
+    from pathlib import Path
+
+    from eabs_jax.closed_loop import ROBUST_LOOP
+    from studies.montecarlo.study import load_study
+
+    root = Path(__file__).resolve().parents[1]
+    for path in ("docs/results/robust/robust.toml", "studies/bench/gpu_study.toml"):
+        loop = load_study(root / path).loop
+        expected = LoopConfig(**ROBUST_LOOP)._replace(window_capacity=loop.window_capacity)
+        assert loop == expected, path

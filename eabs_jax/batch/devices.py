@@ -47,6 +47,7 @@ class DeviceMap:
         self._fn = jax.jit(fn)
         self._compiled = None  # {device: jax.stages.Compiled}
         self._pool = None      # one host thread per device, made on the first call
+        self.timing = {}       # set by compile()
 
     def _on(self, device, block, batched, shared):
         put = lambda tree: jax.tree_util.tree_map(lambda x: jax.device_put(x, device), tree)
@@ -60,10 +61,14 @@ class DeviceMap:
         start = time.perf_counter()
         lowered = {device: self._fn.lower(*self._on(device, block, batched, shared))
                    for block, device in self.blocks}
+        traced = time.perf_counter()
         with ThreadPoolExecutor(len(lowered)) as pool:
             self._compiled = dict(zip(lowered, pool.map(lambda low: low.compile(),
                                                         lowered.values())))
-        return time.perf_counter() - start
+        done = time.perf_counter()
+        #: seconds spent tracing and lowering, and in XLA's compiler (or its persistent cache)
+        self.timing = {"trace_s": traced - start, "compile_s": done - traced}
+        return done - start
 
     def __call__(self, batched, *shared) -> list:
         """Run every device's block; returns the per-device outputs in batch order (device

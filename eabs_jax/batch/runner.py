@@ -106,6 +106,21 @@ class ChunkRunner:
         self._devices = DeviceMap(local, self.mesh, self.chunk_size)
         self._gains = gains
 
+    def _arguments(self, padded, key0, evaluation: Evaluation, fault_free: bool):
+        # fixed dtypes (no weak types): every chunk matches the compiled signature
+        evaluation = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), evaluation)
+        return (padded.astype(np.uint32), key0, np.asarray(fault_free, bool), evaluation,
+                self._gains)
+
+    def compile(self, key0, evaluation: Evaluation) -> dict:
+        """Compile the chunk program now (the first :meth:`run` would); returns its timing,
+        ``{"trace_s", "compile_s"}`` (empty when it was already compiled).  Calibration and
+        study runs share the program (``fault_free`` and the thresholds are arguments)."""
+        if self._devices.compile(*self._arguments(np.zeros(self.chunk_size, np.int64), key0,
+                                                  evaluation, False)) == 0.0:
+            return {}
+        return dict(self._devices.timing)
+
     def run(self, key0, indices, evaluation: Evaluation, fault_free: bool = False
             ) -> ChunkResult:
         """Run the global ``indices`` (at most ``chunk_size``); returns host arrays."""
@@ -114,10 +129,7 @@ class ChunkRunner:
         if not 0 < n <= self.chunk_size:
             raise ValueError(f"a chunk holds 1..{self.chunk_size} runs, got {n}")
         padded = np.concatenate([indices, np.full(self.chunk_size - n, indices[-1])])
-        # fixed dtypes (no weak types): every chunk matches the compiled signature
-        evaluation = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), evaluation)
-        outputs = self._devices(padded.astype(np.uint32), key0, np.asarray(fault_free, bool),
-                                evaluation, self._gains)
+        outputs = self._devices(*self._arguments(padded, key0, evaluation, fault_free))
         samples, metrics = gather(outputs, n)
         return ChunkResult(indices, samples, metrics)
 

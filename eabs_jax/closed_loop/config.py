@@ -17,9 +17,16 @@ SCALE_SLIPS = ("measured", "observer", "touchdown", "momentum")
 GUARD_SLIPS = ("controller", "momentum", "both")
 GUARD_RELEASES = ("reverse", "reference")
 FTC_SENSORS = ("observer", "momentum")
-#: Options of the runway-robust loop under development: friction estimated on line,
-#: anti-lock guard on.
-ROBUST = dict(friction="estimated", guard=True)
+CONTROLLERS = ("continuous", "digital")
+PRECISIONS = ("float64", "float32")
+#: The runway-robust loop's options (docs/method.md section 3a; the loop of the committed
+#: robustness study docs/results/robust/robust.toml): friction estimated on line, momentum
+#: wheel speed for J1, the sensor correction and the guard, guard release through the
+#: references, sensor fallback with a degraded target.  ``LoopConfig(**ROBUST_LOOP)``.
+ROBUST_LOOP = dict(scheme="momentum", friction="estimated", scale_rate=10.0, guard=True,
+                   guard_margin=0.05, scale_tracking=0.1, learn_gate=0.25, ftc_sensor="momentum",
+                   guard_slip="both", guard_release="reference", brake_feedforward=True,
+                   sensor_fallback=True, fallback_target_scale=0.6)
 
 
 class LoopConfig(NamedTuple):
@@ -63,6 +70,17 @@ class LoopConfig(NamedTuple):
     ``brake_feedforward``: the friction estimate adds the quasi-static brake-torque friction
     of the measured clamp force (:func:`eabs_jax.estimation.brake_friction`), so it leads the
     fuselage deceleration instead of lagging it.
+
+    ``controller``: ``"continuous"`` (the paper: observers, filters and estimators integrated
+    with the plant by one joint RK4 step, the control current held over the step) or
+    ``"digital"`` (a sampled-data loop as the flight computer runs it: observers, residual
+    evaluation, filters and estimators in discrete time at the sample period ``dt``, forward
+    Euler at the sample instant; the plant continuous, ``plant_substeps`` RK4 steps per
+    sample period; :func:`eabs_jax.integrate.sampled_data_step`).
+    ``precision``: ``"float64"`` or ``"float32"`` (the run traced with 64-bit types off:
+    parameters, gains, scenario and states in float32, results returned in float64; the noise
+    is drawn in float64 from the same keys and rounded, so both precisions see the same
+    noise).
     """
 
     factorization: str = "paper"
@@ -93,6 +111,9 @@ class LoopConfig(NamedTuple):
     learn_gate: float = 0.5
     scale_tracking: float = 1.0
     target_scale: float = 1.0
+    controller: str = "continuous"
+    plant_substeps: int = 1
+    precision: str = "float64"
 
     @property
     def checkpoint_mode(self) -> str:
@@ -106,7 +127,9 @@ class LoopConfig(NamedTuple):
         for name, value, allowed in (("scheme", self.scheme, SCHEMES),
                                      ("window", self.window, WINDOWS),
                                      ("reference", self.reference, REFERENCES),
-                                     ("friction", self.friction, FRICTION_MODELS)):
+                                     ("friction", self.friction, FRICTION_MODELS),
+                                     ("controller", self.controller, CONTROLLERS),
+                                     ("precision", self.precision, PRECISIONS)):
             if value not in allowed:
                 raise ValueError(f"unknown {name} {value!r}; choose one of {allowed}")
         if self.checkpoint_mode not in CHECKPOINTS:
@@ -135,6 +158,13 @@ class LoopConfig(NamedTuple):
             raise ValueError('the momentum wheel speed (scheme, ftc_sensor, guard_slip or '
                              'scale_slip "momentum", sensor_fallback, wheel_speed_bound) needs '
                              'friction = "estimated"')
+        if isinstance(self.plant_substeps, bool) or not isinstance(self.plant_substeps, int) \
+                or not 1 <= self.plant_substeps <= 100:
+            raise ValueError(f"plant_substeps must be an integer in 1..100, got "
+                             f"{self.plant_substeps!r}")
+        if self.plant_substeps != 1 and self.controller != "digital":
+            raise ValueError('plant_substeps sub-steps the plant of controller = "digital"; the '
+                             'continuous loop integrates plant and observers together')
         if self.fallback_target_scale != 1.0 and not self.sensor_fallback:
             raise ValueError("fallback_target_scale applies after a sensor alarm only with "
                              "sensor_fallback = true")

@@ -162,6 +162,9 @@ def run_loop(params: Params, gains: GainSet, scenario: Scenario, key, evaluation
     function (:func:`eabs_jax.closed_loop.step.loop_step`; the benchmark's diffrax peer passes
     it with another integrator).
     """
+    if config.precision == "float32":
+        return _in_float32(run_loop, params, gains, scenario, key, evaluation, dt, n_steps,
+                           config, step)
     loop = make_loop(params, gains, scenario, evaluation, dt, config)
     spans = fault_spans(scenario, n_steps * loop.dt)
     body = make_body(loop, key, spans, step, record=config.record_every > 0)
@@ -187,6 +190,31 @@ def run_loop(params: Params, gains: GainSet, scenario: Scenario, key, evaluation
     if trace is not None:
         trace = jax.tree_util.tree_map(lambda a: a[::config.record_every], trace)
     return SimResult(finalize(acc, final.x[0] > params.v_L, spans, loop.dt), trace, final)
+
+
+def _cast(tree, dtype):
+    """Floating leaves of ``tree`` as ``dtype``, 64-bit integers as 32-bit ones when ``dtype``
+    is float32 (booleans, keys and Python ints unchanged)."""
+    def cast(leaf):
+        if isinstance(leaf, (bool, int, str)) or leaf is None:
+            return leaf
+        leaf = jnp.asarray(leaf) if isinstance(leaf, float) else leaf
+        if jnp.issubdtype(leaf.dtype, jnp.floating):
+            return leaf.astype(dtype)
+        if dtype == jnp.float32 and leaf.dtype == jnp.int64:
+            return leaf.astype(jnp.int32)
+        return leaf
+    return jax.tree_util.tree_map(cast, tree)
+
+
+def _in_float32(run, params, gains, scenario, key, evaluation, dt, n_steps, config, step):
+    """``run`` traced with 64-bit types off (``LoopConfig.precision = "float32"``): inputs
+    rounded to float32, the result's floating leaves returned as float64."""
+    args = _cast((params, gains, scenario, evaluation, dt), jnp.float32)
+    with jax.enable_x64(False):
+        result = run(*args[:3], key, args[3], args[4], n_steps,
+                     config._replace(precision="float64"), step)
+    return _cast(result, jnp.float64)
 
 
 @partial(jax.jit, static_argnames=("n_steps", "config"))

@@ -27,7 +27,7 @@ from eabs_jax.estimation import (FrictionEstimate, MomentumEstimate, brake_frict
 from eabs_jax.evaluation import Evaluation, WindowState, residual_energy, window_update
 from eabs_jax.faults import fault_signal, latch
 from eabs_jax.gains import GainSet
-from eabs_jax.integrate import rk4_step
+from eabs_jax.integrate import rk4_step, sampled_data_step
 from eabs_jax.observers import observer1_rhs, observer2_rhs, output_residual
 from eabs_jax.params import Params
 from eabs_jax.plant import plant_rhs, project_state, wheel_slip
@@ -141,12 +141,16 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
     """Advance one step ``k``; returns (new state, StepSignals at the step start).
 
     ``integrate(rhs, t, s, dt) -> s_next`` is the one-step integrator of the joint pytree
-    state ``s = (x, z1, z2, fa_hat, ref, friction)`` (RK4; the benchmark swaps in diffrax's).
+    state ``s = (x, z1, z2, fa_hat, ref, friction, momentum)`` of the continuous loop (RK4; the
+    benchmark swaps in diffrax's); ``config.controller = "digital"`` uses
+    :func:`eabs_jax.integrate.sampled_data_step` instead (plant RK4, the rest discrete).
     """
     p, gains, model, sc, cfg, dt = (loop.params, loop.gains, loop.model, loop.scenario,
                                     loop.config, loop.dt)
     t = k * dt
-    draw = jax.random.normal(jax.random.fold_in(key, k), (5,))
+    with jax.enable_x64(True):   # the same noise in float32 runs (rounded), see LoopConfig
+        draw = jax.random.normal(jax.random.fold_in(key, k), (5,), jnp.float64)
+    draw = draw.astype(state.x.dtype)
     tau = p.sigma_tau * sc.disturbance_scale * draw[0]
     noise = sc.noise_scale * (model.D[:, 1:] @ draw[1:])
 
@@ -243,7 +247,10 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
                 dfr, dmom)
 
     s0 = (x, state.z1, state.z2, state.fa_hat, state.ref, state.friction, state.momentum)
-    x1, z1, z2, fa_hat, ref, fr, mom = integrate(rhs, t, s0, dt)
+    if cfg.controller == "digital":
+        x1, z1, z2, fa_hat, ref, fr, mom = sampled_data_step(rhs, t, s0, dt, cfg.plant_substeps)
+    else:
+        x1, z1, z2, fa_hat, ref, fr, mom = integrate(rhs, t, s0, dt)
     active = x[0] > p.v_L
     stepped = (project_state(x1), z1, z2, fa_hat, ref, fr, mom)
     x1, z1, z2, fa_hat, ref, fr, mom = jax.tree_util.tree_map(

@@ -7,11 +7,12 @@ Rule ``p = 4 b1 + 2 b2 + b3`` (theta_1 outer, theta_3 inner, the paper's F_pi li
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from eabs_jax.ts.premises import PremiseBox
 
 #: (8, 3) bits of the rules: row p is (b1, b2, b3).
-RULE_BITS = jnp.array([[(p >> 2) & 1, (p >> 1) & 1, p & 1] for p in range(8)])
+RULE_BITS = np.array([[(p >> 2) & 1, (p >> 1) & 1, p & 1] for p in range(8)], np.int32)
 
 
 def fuzzy_sets(theta, box: PremiseBox):

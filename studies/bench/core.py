@@ -26,7 +26,8 @@ QUICK = dict(steps=300, batches=[256], numpy_steps=30, numpy_batches=[256],
              grad_memory_batch=64, grad_memory_steps=2000, devices=[1, 2], device_batch=256,
              device_steps=100, repeats=3, matmul_n=1024, landing_steps=2000, unrolls=[1],
              lane=None, lanes_batch=256, lanes=[64], latency_calls=200, gains="design",
-             grad_modes=["none", "step", "segment"])
+             grad_modes=["none", "step", "segment"], variant_batches=[64],
+             variants=["continuous", "digital"])
 FULL = dict(steps=1000, batches=[1, 16, 256, 4096], numpy_steps=50,
             numpy_batches=[1, 16, 256, 4096], scipy_runs=3, scipy_steps=200,
             diffrax_batches=[1, 256, 4096], grad_batch=64, grad_steps=1000,
@@ -34,7 +35,8 @@ FULL = dict(steps=1000, batches=[1, 16, 256, 4096], numpy_steps=50,
             device_batch=4096, device_steps=500, repeats=3, matmul_n=4096,
             landing_steps=14000, unrolls=[1, 2, 4, 8], lane=None, lanes_batch=4096,
             lanes=[16, 64, 256, 1024], latency_calls=2000, gains="design",
-            grad_modes=["none", "step", "segment"])
+            grad_modes=["none", "step", "segment"], variant_batches=[1, 256, 4096],
+            variants=None)
 DT = 1e-3
 
 
@@ -249,6 +251,57 @@ def bench_throughput(s: Setup, cfg: dict, log) -> dict:
             f"{np.median(thr(t_np, cfg['numpy_steps'])) if t_np else float('nan'):.0f}, diffrax "
             f"{np.median(thr(t_dfx, n)) if t_dfx else float('nan'):.0f}")
     return {"results": res, "ratios": ratios, "steps": n, "dt": DT, "lane": L}
+
+
+def loop_variants() -> dict:
+    """The loop configurations ``eabs bench`` compares: the paper's continuous-time loop, its
+    digital (sampled-data) and float32 forms, and the runway-robust loop in the same three."""
+    from eabs_jax.closed_loop import ROBUST_LOOP, LoopConfig
+
+    return {"continuous": LoopConfig(), "digital": LoopConfig(controller="digital"),
+            "float32": LoopConfig(precision="float32"),
+            "robust": LoopConfig(**ROBUST_LOOP),
+            "robust_digital": LoopConfig(**ROBUST_LOOP, controller="digital"),
+            "robust_float32": LoopConfig(**ROBUST_LOOP, precision="float32")}
+
+
+def bench_variants(s: Setup, cfg: dict, log) -> dict:
+    """Throughput of :func:`loop_variants` at ``variant_batches`` (lanes of ``cfg["lane"]``),
+    the variants timed in turn within each repeat; the ratios (steps/s of the first over the
+    second of each pair) are paired per repeat."""
+    R, n = cfg["repeats"], cfg["steps"]
+    variants = loop_variants()
+    if cfg["variants"] is not None:           # a subset (the quick mode: two compilations)
+        variants = {name: variants[name] for name in cfg["variants"]}
+    res = {name: {} for name in variants}
+    pairs = {"digital_over_continuous": ("digital", "continuous"),
+             "float32_over_float64": ("float32", "continuous"),
+             "robust_digital_over_robust": ("robust_digital", "robust"),
+             "robust_float32_over_float64": ("robust_float32", "robust"),
+             "robust_over_continuous": ("robust", "continuous")}
+    ratios = {name: {} for name, pair in pairs.items() if set(pair) <= set(variants)}
+    for B in cfg["variant_batches"]:
+        keys = s.keys(B)
+        compiled = {}
+        for name, config in variants.items():
+            fn = s.jax_fn(n, config=config, lane=cfg["lane"])
+            compiled[name], comp, _ = compile_and_time(fn, (keys,), 0)
+            res[name][B] = {"compile_s": comp, "steps_per_s": []}
+        times = {name: [] for name in variants}
+        for _ in range(R):
+            for name in variants:
+                times[name].append(_timed(compiled[name], keys))
+        for name in variants:
+            res[name][B]["steps_per_s"] = [B * n / t for t in times[name]]
+        for ratio, (fast, slow) in pairs.items():
+            if fast not in variants or slow not in variants:
+                continue
+            ratios[ratio][B] = stats(np.array(times[slow]) / np.array(times[fast]))
+        log(f"variants B={B}: " + ", ".join(
+            f"{name} {np.median(res[name][B]['steps_per_s']):.3g}" for name in variants)
+            + " steps/s")
+    return {"results": res, "ratios": ratios, "steps": n,
+            "configs": {name: dict(c._asdict()) for name, c in variants.items()}}
 
 
 def bench_unroll(s: Setup, cfg: dict, log) -> dict:
@@ -549,6 +602,7 @@ def run_bench(quick: bool, out: Path, log=print, overrides: dict | None = None) 
                           "estimate scheme, ftc, ring window"}
     log(f"machine: {result['machine']['cpu']}, BLAS {result['machine']['blas']['corename']}")
     result["throughput"] = bench_throughput(s, cfg, log)
+    result["variants"] = bench_variants(s, cfg, log)
     result["unroll"] = bench_unroll(s, cfg, log)
     result["lanes"] = bench_lanes(s, cfg, log)
     result["limit"], jitted = bench_limit(s, cfg, result["throughput"], log)

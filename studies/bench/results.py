@@ -71,15 +71,18 @@ def markdown(r: dict) -> str:
         + ", ".join(f"{d}: {_med(v)} steps/s" for d, v in sorted(
             r["devices"]["by_devices"].items(), key=lambda kv: int(kv[0]))) + ".",
         "",
+        *_variants(r),
         "Unroll (batch {}): ".format(r["unroll"]["batch"]) + ", ".join(
             f"{u}: {_med(v)}" for u, v in r["unroll"]["by_unroll"].items()) + " steps/s.",
         "",
         "Lane width (batch {}; None = one wide vmap): ".format(r["lanes"]["batch"]) + ", ".join(
             f"{u}: {_med(v)}" for u, v in r["lanes"]["by_lane"].items()) + " steps/s.",
         "",
-        "Full-horizon gradient, {batch} runs x {steps} steps ({horizon_s:g} s), segment "
-        "checkpointing: {gib:.2f} GiB (XLA memory analysis of the compiled gradient).".format(
-            gib=g["full_horizon_memory"]["total_gib"], **g["full_horizon_memory"]),
+        ("Full-horizon gradient, {batch} runs x {steps} steps ({horizon_s:g} s), segment "
+         "checkpointing: {gib:.2f} GiB (XLA memory analysis of the compiled gradient).".format(
+             gib=g["full_horizon_memory"]["total_gib"], **g["full_horizon_memory"])
+         if g.get("full_horizon_memory") else "Full-horizon gradient memory: not measured "
+         "in this run (grad_memory_steps = 0)."),
         "",
         "Latency: one jitted closed-loop step called from Python at batch 1 "
         f"{_mmm(r['latency']['step_call_us'])} us; inside the scan "
@@ -87,6 +90,23 @@ def markdown(r: dict) -> str:
         f"{_mmm(r['latency']['simulated_s_per_wall_s'])} simulated s per wall s.",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _variants(r: dict) -> list[str]:
+    """Loop variants (continuous / digital, paper / runway-robust) and their paired ratios."""
+    v = r.get("variants")
+    if not v:
+        return []
+    names = list(v["results"])
+    batches = sorted({int(b) for d in v["results"].values() for b in d})
+    lines = [f"Loop variants ({v['steps']} steps per run, steps/s, median):", "",
+             "| batch | " + " | ".join(names) + " | " + " | ".join(v["ratios"]) + " |",
+             "|---" * (1 + len(names) + len(v["ratios"])) + "|"]
+    for b in batches:
+        cells = [_med(v["results"][n].get(str(b), v["results"][n].get(b))) for n in names]
+        ratios = [_mmm(v["ratios"][k].get(str(b), v["ratios"][k].get(b))) for k in v["ratios"]]
+        lines.append(f"| {b} | " + " | ".join(cells) + " | " + " | ".join(ratios) + " |")
+    return lines + [""]
 
 
 def main() -> None:

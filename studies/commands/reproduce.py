@@ -15,6 +15,7 @@ VARIANTS = {
     "Theorem 4, slip": {"design": "theorem4", "factorization": "slip"},
     "fa_update=integral": {"fa_update": "integral"},
     "integral, slip": {"fa_update": "integral", "factorization": "slip"},
+    "digital controller": {"controller": "digital"},
 }
 
 

@@ -118,6 +118,25 @@ def make_runner(study: Study, gains, options: RunOptions) -> ChunkRunner:
                        study.reference_bandwidth)
 
 
+def compile_loop(study: Study, runner: ChunkRunner, progress: bool) -> dict:
+    """Compile the study's chunk program once (calibration and runs share it) and print the
+    time it took: tracing and lowering, then XLA (or a load from the persistent compilation
+    cache, when one is set)."""
+    from studies.progress import note, stage
+
+    cache = jax.config.jax_compilation_cache_dir
+    evaluation = default_evaluation(study.window, (np.inf, np.inf), study.eval_start)
+    with stage("compiling the loop", enabled=progress):
+        timing = runner.compile(base_key(study.seed), evaluation)
+    if timing:
+        timing = {**timing, "cache": cache}
+        note(f"loop compiled: tracing {timing['trace_s']:.1f} s, XLA compile "
+             f"{timing['compile_s']:.1f} s ("
+             + (f"persistent cache {cache}" if cache else "no persistent cache") + ")",
+             progress)
+    return timing
+
+
 def thresholds_for(study: Study, runner: ChunkRunner, out: Path, progress: bool,
                    fingerprint: dict | None = None) -> dict:
     """Given, read from ``[thresholds] file`` / an earlier ``DIR/thresholds.json`` of the same
@@ -203,6 +222,7 @@ def run_study(study: Study, options: RunOptions) -> RunReport:
         check_out_dir(study, options, fingerprint)
         storage.repair_part_dir(directory)
         runner = make_runner(study, gains, options)
+        compile_timing = compile_loop(study, runner, options.progress)
         start_time = time.time()
         th = thresholds_for(study, runner, out, options.progress, fingerprint)
         evaluation = default_evaluation(study.window, (th["J1_th"], th["J2_th"]),
@@ -220,7 +240,7 @@ def run_study(study: Study, options: RunOptions) -> RunReport:
         wall = time.time() - start_time
         merged = False
         if options.merge and options.process_count == 1:
-            finalize(study, out, gains, th, runner, wall, options, fingerprint)
+            finalize(study, out, gains, th, runner, wall, options, fingerprint, compile_timing)
             merged = True
     finally:
         lock.release()
@@ -229,7 +249,8 @@ def run_study(study: Study, options: RunOptions) -> RunReport:
 
 
 def finalize(study: Study, out: Path, gains, thresholds: dict, runner=None, wall=None,
-             options: RunOptions | None = None, fingerprint: dict | None = None) -> dict:
+             options: RunOptions | None = None, fingerprint: dict | None = None,
+             compile_timing: dict | None = None) -> dict:
     """Merge the parts into ``runs.parquet``; write ``summary.json``, ``meta.json``, plots."""
     from studies.montecarlo.plots import study_plots
     from studies.montecarlo.summary import summarize
@@ -243,8 +264,9 @@ def finalize(study: Study, out: Path, gains, thresholds: dict, runner=None, wall
     summary["thresholds"] = [thresholds["J1_th"], thresholds["J2_th"]]
     summary["plots"] = study_plots(cols, summary, summary["thresholds"], out)
     storage.write_json_atomic(summary, out / "summary.json")
-    storage.write_json_atomic({**meta(study, gains, thresholds, runner, wall, options),
-                               "fingerprint": fingerprint}, out / "meta.json")
+    info = meta(study, gains, thresholds, runner, wall, options)
+    info["engine"]["compile_last_call"] = compile_timing
+    storage.write_json_atomic({**info, "fingerprint": fingerprint}, out / "meta.json")
     return summary
 
 

@@ -41,7 +41,8 @@ LOOP_KEYS = ("factorization", "scheme", "ftc", "load_transfer", "reference", "wi
              "guard", "guard_margin", "guard_slip", "guard_release", "guard_hold",
              "wheel_speed_bound", "ftc_sensor", "brake_feedforward", "sensor_fallback",
              "friction_bandwidth", "scale_rate", "scale_slip",
-             "learn_gate", "target_scale", "scale_tracking", "fallback_target_scale")
+             "learn_gate", "target_scale", "scale_tracking", "fallback_target_scale",
+             "controller", "plant_substeps", "precision")
 SAMPLE_KEYS = ("mass", "v0", "target", "noise_scale", "disturbance_scale")
 CHANNEL_KEYS = ("kind", "onset", "duration", "magnitude", "frequency", "edge")
 THRESHOLD_KEYS = ("mode", "margin", "false_alarm_rate", "calibration_runs", "calibrate_on",
@@ -200,6 +201,11 @@ def _loop(table, window, dt) -> LoopConfig:
         if (isinstance(value, bool) or not isinstance(value, (int, float))
                 or not math.isfinite(value) or value < 0):
             raise ValueError(f"[loop].{key} must be a finite number >= 0, got {value!r}")
+    if "plant_substeps" in table:
+        _int(table["plant_substeps"], "[loop].plant_substeps", 1, 100)
+    for key in ("controller", "precision"):
+        if key in table and not isinstance(table[key], str):
+            raise ValueError(f"[loop].{key} must be a string, got {table[key]!r}")
     capacity = window_capacity(window, dt)
     return LoopConfig(**table, window_capacity=capacity, record_every=0).validated()
 

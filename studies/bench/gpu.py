@@ -1,0 +1,71 @@
+"""Throughput of the loop variants against batch size up to 1e6 runs, for a GPU:
+``python -m studies.bench.gpu --out DIR [--batches 4096,...] [--steps N] [--variants ...]``.
+
+The loops of :func:`studies.bench.core.loop_variants` (paper and runway-robust, continuous and
+digital) over batches of PRNG keys, each batch wider than ``--lane`` run as ``lax.map`` over
+lanes of that width (device memory stays that of one lane).  Writes ``DIR/gpu_bench.json``:
+devices, steps/s per variant and batch (min/median/max over repeats), compile seconds.
+Measurements only; ``studies/bench/gpu.sh`` runs it with the 1e5-landing study.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_BATCHES = (4096, 65536, 1048576)
+DEFAULT_VARIANTS = ("continuous", "robust", "robust_digital")
+
+
+def measure(batches, steps: int, lane: int, repeats: int, variants=DEFAULT_VARIANTS,
+            log=print) -> dict:
+    import jax
+
+    from studies.bench.core import DT, Setup, _timed, compile_and_time, loop_variants, stats
+
+    setup = Setup("design")
+    out = {"devices": [str(d) for d in jax.devices()], "jax": jax.__version__, "steps": steps,
+           "dt": DT, "lane": lane, "gains": setup.gains_source, "variants": {}}
+    configs = loop_variants()
+    for name in variants:
+        config = configs[name]
+        rows = out["variants"][name] = {}
+        for batch in batches:
+            keys = setup.keys(batch)
+            fn = setup.jax_fn(steps, config=config, lane=lane if batch > lane else None)
+            compiled, compile_s, _ = compile_and_time(fn, (keys,), 0)
+            rates = [batch * steps / _timed(compiled, keys) for _ in range(repeats)]
+            rows[batch] = {"steps_per_s": stats(rates), "compile_s": compile_s}
+            log(f"{name} batch {batch}: {np.median(rates):.3g} steps/s "
+                f"(compile {compile_s:.1f} s)")
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--batches", default=",".join(map(str, DEFAULT_BATCHES)))
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--lane", type=int, default=131072)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--variants", default=",".join(DEFAULT_VARIANTS),
+                        help="comma-separated names of studies.bench.core.loop_variants")
+    args = parser.parse_args(argv)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    start = time.perf_counter()
+    result = measure([int(b) for b in args.batches.split(",")], args.steps, args.lane,
+                     args.repeats, args.variants.split(","))
+    result["wall_s"] = time.perf_counter() - start
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "gpu_bench.json").write_text(json.dumps(result, indent=2))
+    print(f"wrote {args.out / 'gpu_bench.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
