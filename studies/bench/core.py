@@ -279,7 +279,8 @@ def bench_variants(s: Setup, cfg: dict, log) -> dict:
              "robust_digital_over_robust": ("robust_digital", "robust"),
              "robust_float32_over_float64": ("robust_float32", "robust"),
              "robust_over_continuous": ("robust", "continuous")}
-    ratios = {name: {} for name, pair in pairs.items() if set(pair) <= set(variants)}
+    pairs = {name: pair for name, pair in pairs.items() if set(pair) <= set(variants)}
+    ratios = {name: {} for name in pairs}
     for B in cfg["variant_batches"]:
         keys = s.keys(B)
         compiled = {}
@@ -294,8 +295,6 @@ def bench_variants(s: Setup, cfg: dict, log) -> dict:
         for name in variants:
             res[name][B]["steps_per_s"] = [B * n / t for t in times[name]]
         for ratio, (fast, slow) in pairs.items():
-            if fast not in variants or slow not in variants:
-                continue
             ratios[ratio][B] = stats(np.array(times[slow]) / np.array(times[fast]))
         log(f"variants B={B}: " + ", ".join(
             f"{name} {np.median(res[name][B]['steps_per_s']):.3g}" for name in variants)

@@ -4,7 +4,7 @@
 The loops of :func:`studies.bench.core.loop_variants` (paper and runway-robust, continuous and
 digital) over batches of PRNG keys, each batch wider than ``--lane`` run as ``lax.map`` over
 lanes of that width (device memory stays that of one lane).  Writes ``DIR/gpu_bench.json``:
-devices, steps/s per variant and batch (min/median/max over repeats), compile seconds.
+devices, steps/s per variant and batch (each repeat), compile seconds and the paired ratios.
 Measurements only; ``studies/bench/gpu.sh`` runs it with the 1e5-landing study.
 """
 from __future__ import annotations
@@ -14,34 +14,22 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
-
 DEFAULT_BATCHES = (4096, 65536, 1048576)
 DEFAULT_VARIANTS = ("continuous", "robust", "robust_digital")
 
 
 def measure(batches, steps: int, lane: int, repeats: int, variants=DEFAULT_VARIANTS,
             log=print) -> dict:
+    """:func:`studies.bench.core.bench_variants` at GPU sizes, with the devices it ran on."""
     import jax
 
-    from studies.bench.core import DT, Setup, _timed, compile_and_time, loop_variants, stats
+    from studies.bench.core import DT, Setup, bench_variants
 
     setup = Setup("design")
-    out = {"devices": [str(d) for d in jax.devices()], "jax": jax.__version__, "steps": steps,
-           "dt": DT, "lane": lane, "gains": setup.gains_source, "variants": {}}
-    configs = loop_variants()
-    for name in variants:
-        config = configs[name]
-        rows = out["variants"][name] = {}
-        for batch in batches:
-            keys = setup.keys(batch)
-            fn = setup.jax_fn(steps, config=config, lane=lane if batch > lane else None)
-            compiled, compile_s, _ = compile_and_time(fn, (keys,), 0)
-            rates = [batch * steps / _timed(compiled, keys) for _ in range(repeats)]
-            rows[batch] = {"steps_per_s": stats(rates), "compile_s": compile_s}
-            log(f"{name} batch {batch}: {np.median(rates):.3g} steps/s "
-                f"(compile {compile_s:.1f} s)")
-    return out
+    cfg = dict(steps=steps, repeats=repeats, lane=lane, variant_batches=list(batches),
+               variants=list(variants))
+    return {"devices": [str(d) for d in jax.devices()], "jax": jax.__version__, "dt": DT,
+            "gains": setup.gains_source, **bench_variants(setup, cfg, log)}
 
 
 def main(argv=None) -> int:
