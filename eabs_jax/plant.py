@@ -80,7 +80,8 @@ def wheel_acceleration(tyre_torque, brake_torque, w, p: Params, torque_disturban
     return jnp.where(w > 0.0, rolling, locked) / p.J_w
 
 
-def plant_rhs(t, x, u, p: Params, torque_disturbance=0.0, load_transfer: bool = False):
+def plant_rhs(t, x, u, p: Params, torque_disturbance=0.0, load_transfer: bool = False,
+              friction_scale=1.0):
     """Right-hand side ``dx/dt = h_x(x, u_a, w)`` of eq. (10).
 
     Args:
@@ -91,11 +92,13 @@ def plant_rhs(t, x, u, p: Params, torque_disturbance=0.0, load_transfer: bool = 
       p: parameters; ``p.runway`` is the true tyre curve.
       torque_disturbance: runway torque disturbance on the wheel ``tau_d`` (N m).
       load_transfer: use the full moment balance of eq. (2) (not T-S exact).
+      friction_scale: multiplier of the runway's friction at every slip (a runway patch of
+        other friction, :class:`eabs_jax.closed_loop.Scenario`); 1 is the curve itself.
     """
     del t
     v, w, Pa, wm = x[0], x[1], x[2], x[3]
     w_rolling = jnp.maximum(w, 0.0)
-    mu_m = friction_coefficient(wheel_slip(v, w_rolling, p.R), p.runway)
+    mu_m = friction_scale * friction_coefficient(wheel_slip(v, w_rolling, p.R), p.runway)
     main_load, nose_load = gear_loads(v, mu_m, p, load_transfer)
     force = clamp_force(Pa)
     gain = screw_gain(p)

@@ -115,6 +115,18 @@ class LandingOptions:
     calibration_runs: int = 4
     seed: int = 0
     record_every: int = 5
+    loop: str = "paper"
+
+
+#: Loops of ``eabs simulate --loop``: the paper's (the observers on the reported curve) and the
+#: runway-robust loop of the committed robustness study (``ROBUST_LOOP``).
+LOOPS = ("paper", "robust")
+#: [J1_th, J2_th] of the committed robustness study's robust design
+#: (docs/results/robust/robust.summary.json): thresholds from fault-free behaviour on the whole
+#: uncertain runway distribution, the default of ``--loop robust``.
+ROBUST_THRESHOLDS = (2.81, 1.09)
+#: Friction premise box of the robust design, ``mu_m in [mu_L, ROBUST_MU_U]``.
+ROBUST_MU_U = 1.3
 
 
 def calibrated_thresholds(params, gains, options: LandingOptions, config) -> np.ndarray:
@@ -134,12 +146,14 @@ def calibrated_thresholds(params, gains, options: LandingOptions, config) -> np.
 
 
 def loop_config(options: LandingOptions):
-    from eabs_jax.closed_loop import LoopConfig
+    """The paper's loop with the chosen scheme, or ``ROBUST_LOOP`` (``options.loop``)."""
+    from eabs_jax.closed_loop import ROBUST_LOOP, LoopConfig
 
-    return LoopConfig(factorization=options.factorization, scheme=options.scheme,
-                      ftc=options.ftc, load_transfer=options.load_transfer,
+    robust = ROBUST_LOOP if options.loop == "robust" else {"scheme": options.scheme}
+    return LoopConfig(factorization=options.factorization, ftc=options.ftc,
+                      load_transfer=options.load_transfer,
                       window_capacity=int(options.window / options.dt) + 2,
-                      record_every=options.record_every)
+                      record_every=options.record_every, **robust)
 
 
 def fly(params, gains, scenario, thresholds, options: LandingOptions):
@@ -193,6 +207,7 @@ def landing_metrics(result, thresholds, options: LandingOptions) -> dict:
         "fs_rel_rms_error": _value(m.fs_rms_error), "fa_rel_rms_error": _value(m.fa_rms_error),
         "peak_fs_hat_rad_s": _value(m.peak_fs_hat), "peak_fa_hat_A": _value(m.peak_fa_hat),
         "premises_outside_fraction": float(m.premises_outside_fraction),
+        "friction_scale_final": float(result.final.friction.scale),
         "status": int(m.status),
     }
 
@@ -217,6 +232,7 @@ METRIC_ROWS = (
     ("fa_rel_rms_error", "f_a estimate, relative RMS error", "-", ".3f"),
     ("peak_fs_hat_rad_s", "peak |f_s estimate|", "rad/s", ".3g"),
     ("peak_fa_hat_A", "peak |f_a estimate|", "A", ".3g"),
+    ("friction_scale_final", "learnt scale of the reported curve, at the end", "-", ".3f"),
 )
 
 

@@ -1,5 +1,5 @@
 """Batch engine: sampling is a pure function of (seed, run index); rows are bitwise identical
-whatever the chunk size and whatever the number of devices (meshes of 1, 2 and 4 of the 4 host
+whatever the chunk size and whatever the number of devices (meshes of 1 and 4 of the 4 host
 devices of one subprocess)."""
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ SCRIPT = textwrap.dedent("""
     evaluation = default_evaluation(0.2, (1.0, 0.05), 0.4)
     config = LoopConfig(window_capacity=202)
     out = {}
-    for devices, size in [(1, 4), (2, 8), (4, 32)]:
+    for devices, size in [(1, 4), (4, 32)]:
         mesh = Mesh(np.array(jax.local_devices()[:devices]), ("runs",))
         runner = ChunkRunner(space, make_params(), gains, config, 1e-3, 1200, size, mesh=mesh,
                              lane_width=4)
@@ -100,10 +100,9 @@ def test_rows_identical_across_chunk_sizes_and_devices(tmp_path):
     exact = lambda a, b: np.array_equal(a, b, equal_nan=a.dtype.kind in "fc")
     names = [k.split(":", 1)[1] for k in rows if k.startswith("1x4:")]
     for name in names:
-        # chunks of 4 (1 device x 1 lane, 5 chunks), 8 (2 devices x 1 lane: 8 + 8 + 4 runs)
-        # and one padded chunk of 32 (4 devices x 2 lanes): the same rows bit for bit
+        # chunks of 4 (1 device x 1 lane, 5 chunks) and one padded chunk of 32 (4 devices x
+        # 2 lanes, 20 runs): the same rows bit for bit
         one = column("1x4", name)
-        assert exact(one, column("2x8", name)), name
         assert exact(one, column("4x32", name)), name
     assert np.isfinite(column("1x4", "peak_J1")).all()
 

@@ -38,9 +38,42 @@ def test_closed_loop_simulate_writes_figure_json_and_metrics(tmp_path, capsys):
     (["--D-scale", "-1"], "--D-scale"),
     (["--target", "1.5"], "--target"),
     (["--thresholds", "1"], "--thresholds"),
+    (["--friction-step", "0.7"], "--friction-step"),
+    (["--friction-step", "0@2"], "--friction-step"),
+    (["--friction-step", "0.7@9"], "--friction-step"),          # after the horizon
+    (["--loop", "robust", "--scheme", "paper"], "--scheme"),
+    (["--loop", "robust", "--t-final", "1.5"], "--t-final"),    # alarms from 2 s
 ])
 def test_simulate_bad_input_names_the_option(argv, field, capsys, tmp_path):
     assert main(["simulate", "--t-final", "3", "--out", str(tmp_path), *argv]) == 2
     err = capsys.readouterr().err
     assert field in err and "Traceback" not in err
     assert not (tmp_path / "simulate.json").exists()
+
+
+def test_robust_loop_simulate_on_a_friction_step(tmp_path, capsys):
+    """``--loop robust`` flies the robustness study's loop with its thresholds; a 30 % friction
+    drop mid-landing is learnt (the scale moves towards 0.7) without an alarm or a lock."""
+    out = tmp_path / "robust"
+    argv = ["simulate", "--loop", "robust", "--friction-step", "0.7@2.5", "--t-final", "4",
+            "--v0", "50", "--out", str(out)]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    summary = json.loads((out / "simulate.json").read_text())
+    m = summary["metrics"]
+    assert summary["loop"] == "robust" and summary["friction_step"] == "0.7@2.5"
+    assert summary["thresholds_source"] == "robustness study"
+    assert (m["J1_threshold"], m["J2_threshold"]) == (2.81, 1.09)
+    assert not m["sensor_alarm"] and not m["actuator_alarm"] and not m["lockup"]
+    assert 0.7 < m["friction_scale_final"] < 0.95
+    assert "robust loop" in printed and "learnt scale of the reported curve" in printed
+
+
+def test_robust_thresholds_are_the_committed_robust_study_thresholds():
+    from pathlib import Path
+
+    from studies.landing import ROBUST_THRESHOLDS
+
+    summary = Path(__file__).resolve().parents[1] / "docs/results/robust/robust.summary.json"
+    np.testing.assert_allclose(ROBUST_THRESHOLDS, json.loads(summary.read_text())["thresholds"],
+                               rtol=3e-3)

@@ -275,6 +275,16 @@ def test_gradient_through_the_loop_matches_finite_differences_and_the_checkpoint
      "another parameter set"),
     (lambda: simulate(PARAMS, gains()._replace(K=jnp.zeros((8, 1, 3))), make_scenario()),
      "gains.K"),
+    (lambda: make_scenario(friction_step_time=np.nan), "friction_step_time"),
+    (lambda: make_scenario(friction_step_time=-1.0), "friction_step_time"),
+    (lambda: make_scenario(friction_step_time=4.0, friction_step_scale=0.0),
+     "friction_step_scale"),
+    (lambda: make_scenario(friction_step_scale=np.inf), "friction_step_scale"),
+    (lambda: simulate(PARAMS, gains(), make_scenario(),
+                      config=LoopConfig(scale_friction="ground_speed")), "scale_friction"),
+    (lambda: simulate(PARAMS, gains(), make_scenario(),
+                      config=LoopConfig(friction="estimated", scale_friction="gps")),
+     "scale_friction"),
 ])
 def test_bad_scenario_input_is_refused(build, match):
     with pytest.raises(ValueError, match=match):

@@ -176,6 +176,13 @@ def test_plant_rows_by_hand():
     assert float(dx[2]) == pytest.approx(p.c_b * gain * wm, rel=1e-14)
     assert float(dx[3]) == pytest.approx((p.K_T * u - gain * Pa - p.B_v * wm) / p.J_m, rel=1e-13)
     assert float(aero_lift(v, p)) == pytest.approx(0.5 * p.rho * p.C_z * p.S_w * v**2)
+    # a runway patch of 0.7 x the friction: both tyre-force rows with 0.7 mu, the rest unchanged
+    patch = plant_rhs(0.0, x, u, p, torque_disturbance=10.0, friction_scale=0.7)
+    assert float(patch[0]) == pytest.approx(
+        (thrust - float(aero_drag(v, p)) - p.mu_n * nose - 0.7 * mu * main) / p.m, rel=1e-13)
+    assert float(patch[1]) == pytest.approx(
+        (0.7 * mu * main / p.n1 * p.R - p.k_b * Pa - p.B_w * w + 10.0) / p.J_w, rel=1e-13)
+    np.testing.assert_array_equal(patch[2:], dx[2:])
 
 
 def test_saturate_current():

@@ -220,7 +220,7 @@ def test_health_flag_from_the_accumulators():
                            jnp.asarray(J), jnp.zeros(8), jnp.zeros(8), jnp.zeros(8),
                            jnp.asarray(True), jnp.asarray(True), jnp.asarray(0.0),
                            jnp.asarray(False), jnp.asarray(0.5), jnp.asarray(1.0),
-                           jnp.asarray(160.0))
+                           jnp.asarray(160.0), jnp.asarray(1.0))
 
     spans = ((jnp.asarray(jnp.inf), jnp.asarray(jnp.inf)),) * 2
     from eabs_jax.closed_loop import default_evaluation

@@ -180,3 +180,79 @@ def test_robust_loop_constant_is_the_committed_robust_study_loop():
         loop = load_study(root / path).loop
         expected = LoopConfig(**ROBUST_LOOP)._replace(window_capacity=loop.window_capacity)
         assert loop == expected, path
+
+
+@pytest.mark.parametrize("step", [0.7, 1.3])
+def test_robust_loop_tracks_a_30_percent_friction_step_without_a_sensor_alarm(wide_gains, step):
+    """The robust loop (``ROBUST_LOOP``, thresholds of the committed robustness study) on a dry
+    runway whose friction changes by 30 % at 4 s, down (a wet patch) and up: the curve scale
+    moves to the new friction, J1 stays below its threshold (the change is not read as a
+    wheel-speed sensor fault), J2 stays quiet and the wheel keeps rolling.  Seed 3 has the
+    largest J1 of seeds 0-5 (J1 peaks 0.94-1.65; 3.5 s after the step the scale has gone
+    58-100 % of the way: while J1 is above a quarter of its threshold the scale does not learn,
+    so that a sensor fault is not learnt as runway)."""
+    from eabs_jax.batch.sampling import peak_slip
+    from eabs_jax.closed_loop import ROBUST_LOOP
+
+    params = make_params(mu_U=1.3)
+    thresholds = (2.81, 1.09)   # docs/results/robust/README.md, robust design
+    scenario = make_scenario(target=0.8 * float(peak_slip(params.nominal)),
+                             friction_step_time=4.0, friction_step_scale=step)
+    run = simulate(params, wide_gains, scenario, jax.random.PRNGKey(3),
+                   default_evaluation(thresholds=thresholds, start=2.0), dt=1e-3, t_final=8.0,
+                   config=LoopConfig(record_every=10, **ROBUST_LOOP))
+    t, J = np.asarray(run.trace.t), np.asarray(run.trace.J)
+    scale, mu_peak = np.asarray(run.trace.friction_scale), np.asarray(run.trace.mu_peak)
+    # the plant's curve changed at 4 s (the peak scales with it)
+    np.testing.assert_allclose(mu_peak[t >= 4.0] / mu_peak[t < 4.0].max(), step, rtol=1e-12)
+    np.testing.assert_allclose(mu_peak[t < 4.0], mu_peak[0], rtol=1e-12)
+    # learnt before the change, then at least half of the way to it 3.5 s later
+    assert abs(np.median(scale[(t > 3.0) & (t < 4.0)]) - 1.0) < 0.03
+    assert abs(scale[t >= 7.5].mean() - step) < 0.5 * abs(1.0 - step)
+    assert J[t >= 2.0, 0].max() < 0.65 * thresholds[0]
+    assert J[t >= 2.0, 1].max() < 0.1 * thresholds[1]
+    assert not bool(run.metrics.sensor_alarm) and not bool(run.metrics.actuator_alarm)
+    assert not bool(run.metrics.lockup)
+
+
+#: Largest relative error of the estimated curve at the operating slip from 0.5 s after brake
+#: application (docs/results/friction/README.md): 5 % on every preset but ice, where the
+#: ground-speed noise (sigma_v) bounds what 0.5 s of deceleration can tell (measured 6.7-8.4 %).
+FRICTION_BOUND = {"dry": 0.05, "wet": 0.05, "snow": 0.05, "burckhardt_dry": 0.05, "ice": 0.09}
+
+
+@pytest.mark.parametrize("preset", list(FRICTION_BOUND))
+def test_friction_estimate_at_the_operating_slip_within_half_a_second(preset):
+    """The robust loop (its curve scale learnt from the ground-speed-only estimate at
+    4.5 rad/s) on each preset with a true peak 20 % below the report: the estimated curve at
+    the true slip, ``c MF_reported(lambda)``, is within ``FRICTION_BOUND`` of the friction the
+    runway returns from 0.5 s after the brake is applied (t = 0) to the end of the run."""
+    from eabs_jax.batch.sampling import peak_slip
+    from eabs_jax.closed_loop import ROBUST_LOOP
+    from eabs_jax.tyre import magic_formula
+    from studies.gains_cache import cached_design
+
+    reported = "dry" if preset == "burckhardt_dry" else preset
+    params = make_params(preset, nominal=reported, mu_U=1.3)
+    curve = params.runway
+    params = params._replace(runway=curve._replace(D=0.8 * curve.D, c1=0.8 * curve.c1,
+                                                   c3=0.8 * curve.c3))
+    config = LoopConfig(record_every=5, **ROBUST_LOOP)
+    gains_reported = cached_design(make_params(reported, mu_U=1.3), "paper")[0]
+    run = simulate(params, gains_reported,
+                   make_scenario(target=0.8 * float(peak_slip(params.nominal))),
+                   jax.random.PRNGKey(0), default_evaluation(thresholds=(2.81, 1.09), start=2.0),
+                   dt=1e-3, t_final=1.5, config=config)
+    t, x = np.asarray(run.trace.t), np.asarray(run.trace.x)
+    slip = np.asarray(wheel_slip(x[:, 0], x[:, 1], params.R))
+    estimate = np.asarray(run.trace.friction_scale) * np.asarray(magic_formula(slip,
+                                                                               params.nominal))
+    braking = t >= 0.5
+    mu_true = np.asarray(run.trace.mu_true)[braking]
+    error = np.abs(estimate[braking] - mu_true) / mu_true
+    assert np.asarray(run.trace.active).all()
+    assert error.max() < FRICTION_BOUND[preset]
+    # on the magic-formula presets the reported curve alone is 20 % off: the learnt scale
+    # is what brings the estimate there (Burckhardt's curve has another shape)
+    if preset != "burckhardt_dry":
+        assert abs(float(run.final.friction.scale) - 0.8) < FRICTION_BOUND[preset]

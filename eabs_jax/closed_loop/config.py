@@ -14,18 +14,21 @@ REFERENCES = ("slip", "deceleration")
 CHECKPOINTS = ("none", "step", "segment")
 FRICTION_MODELS = ("reported", "estimated")
 SCALE_SLIPS = ("measured", "observer", "touchdown", "momentum")
+SCALE_FRICTIONS = ("estimate", "ground_speed")
 GUARD_SLIPS = ("controller", "momentum", "both")
 GUARD_RELEASES = ("reverse", "reference")
 FTC_SENSORS = ("observer", "momentum")
 CONTROLLERS = ("continuous", "digital")
 PRECISIONS = ("float64", "float32")
 #: The runway-robust loop's options (docs/method.md section 3a; the loop of the committed
-#: robustness study docs/results/robust/robust.toml): friction estimated on line, momentum
-#: wheel speed for J1, the sensor correction and the guard, guard release through the
-#: references, sensor fallback with a degraded target.  ``LoopConfig(**ROBUST_LOOP)``.
+#: robustness study docs/results/robust/robust.toml): friction estimated on line (the curve
+#: scale from a ground-speed-only estimate at 4.5 rad/s), momentum wheel speed for J1, the
+#: sensor correction and the guard, guard release through the references, sensor fallback with
+#: a degraded target.  ``LoopConfig(**ROBUST_LOOP)``.
 ROBUST_LOOP = dict(scheme="momentum", friction="estimated", scale_rate=10.0, guard=True,
                    guard_margin=0.05, scale_tracking=0.1, learn_gate=0.25, ftc_sensor="momentum",
                    guard_slip="both", guard_release="reference", brake_feedforward=True,
+                   scale_friction="ground_speed", scale_bandwidth=4.5,
                    sensor_fallback=True, fallback_target_scale=0.6)
 
 
@@ -69,7 +72,11 @@ class LoopConfig(NamedTuple):
     filter); ``guard_hold`` (s) keeps the release that long after the condition clears.
     ``brake_feedforward``: the friction estimate adds the quasi-static brake-torque friction
     of the measured clamp force (:func:`eabs_jax.estimation.brake_friction`), so it leads the
-    fuselage deceleration instead of lagging it.
+    fuselage deceleration instead of lagging it.  ``scale_friction``: the friction the curve
+    scale learns from, ``"estimate"`` (the friction estimate, with the brake-torque prediction
+    when that is on) or ``"ground_speed"`` (a second estimate from the ground speed alone,
+    :func:`eabs_jax.estimation.friction_estimate_rhs`) at the natural frequency
+    ``scale_bandwidth`` (rad/s; 0: ``friction_bandwidth``).
 
     ``controller``: ``"continuous"`` (the paper: observers, filters and estimators integrated
     with the plant by one joint RK4 step, the control current held over the step) or
@@ -108,6 +115,8 @@ class LoopConfig(NamedTuple):
     friction_bandwidth: float = FRICTION_BANDWIDTH
     scale_rate: float = SCALE_RATE
     scale_slip: str = "measured"
+    scale_friction: str = "estimate"
+    scale_bandwidth: float = 0.0
     learn_gate: float = 0.5
     scale_tracking: float = 1.0
     target_scale: float = 1.0
@@ -178,11 +187,29 @@ class LoopConfig(NamedTuple):
         if self.scale_slip not in SCALE_SLIPS:
             raise ValueError(f"unknown scale_slip {self.scale_slip!r}; choose one of "
                              f"{SCALE_SLIPS}")
+        if self.scale_friction not in SCALE_FRICTIONS:
+            raise ValueError(f"unknown scale_friction {self.scale_friction!r}; choose one of "
+                             f"{SCALE_FRICTIONS}")
+        if not (self.scale_bandwidth >= 0 and np.isfinite(self.scale_bandwidth)):
+            raise ValueError(f"scale_bandwidth must be finite and >= 0 (0: friction_bandwidth), "
+                             f"got {self.scale_bandwidth!r}")
+        if self.scale_bandwidth and self.scale_friction != "ground_speed":
+            raise ValueError('scale_bandwidth is the bandwidth of scale_friction = '
+                             '"ground_speed"')
+        if self.scale_friction != "estimate" and self.friction != "estimated":
+            raise ValueError('scale_friction applies to the curve scale of friction = '
+                             '"estimated"')
         return self
 
 
 class Scenario(NamedTuple):
-    """Traced scenario: faults, reference target and noise levels (vmap-able)."""
+    """Traced scenario: faults, reference target, noise levels and a change of runway
+    friction during the landing (vmap-able).
+
+    From ``friction_step_time`` on, the true runway returns ``friction_step_scale`` times its
+    curve's friction at every slip (a patch of other friction, e.g. 0.7: a wet stretch on a dry
+    runway); the reported runway does not change.
+    """
 
     sensor: FaultProfile     # wheel-speed sensor fault f_s (rad/s)
     actuator: FaultProfile   # actuator fault f_a (A, current deficit)
@@ -190,12 +217,16 @@ class Scenario(NamedTuple):
     noise_scale: float       # multiplier of the sigma_* measurement-noise levels
     disturbance_scale: float  # multiplier of sigma_tau
     reference_bandwidth: float  # rad/s, clamp-force reference filter
+    friction_step_time: float = float("inf")  # s, onset of the friction change (inf: none)
+    friction_step_scale: float = 1.0  # true friction multiplier from that time on (-)
+
 
 
 def make_scenario(sensor: FaultProfile | None = None, actuator: FaultProfile | None = None,
                   target: float = 0.1, noise_scale: float = 1.0, disturbance_scale: float = 1.0,
-                  reference_bandwidth: float = 30.0) -> Scenario:
-    """Validated ``Scenario`` (faults default to none)."""
+                  reference_bandwidth: float = 30.0, friction_step_time: float = float("inf"),
+                  friction_step_scale: float = 1.0) -> Scenario:
+    """Validated ``Scenario`` (faults default to none, no friction change)."""
     for name, value in (("target", target), ("noise_scale", noise_scale),
                         ("disturbance_scale", disturbance_scale),
                         ("reference_bandwidth", reference_bandwidth)):
@@ -203,8 +234,15 @@ def make_scenario(sensor: FaultProfile | None = None, actuator: FaultProfile | N
             raise ValueError(f"scenario {name} must be finite and >= 0, got {value}")
     if reference_bandwidth <= 0:
         raise ValueError("scenario reference_bandwidth must be > 0")
+    if np.isnan(friction_step_time) or friction_step_time < 0:
+        raise ValueError(f"scenario friction_step_time must be >= 0 (inf: no change), got "
+                         f"{friction_step_time}")
+    if not np.isfinite(friction_step_scale) or friction_step_scale <= 0:
+        raise ValueError(f"scenario friction_step_scale must be finite and > 0, got "
+                         f"{friction_step_scale}")
     return Scenario(sensor or no_fault(), actuator or no_fault(), float(target),
-                    float(noise_scale), float(disturbance_scale), float(reference_bandwidth))
+                    float(noise_scale), float(disturbance_scale), float(reference_bandwidth),
+                    float(friction_step_time), float(friction_step_scale))
 
 
 def paper_scenarios(horizon: float, fa_magnitude: float = -8.0, fs_amplitude: float = 8.0,

@@ -87,6 +87,8 @@ class StepSignals(NamedTuple):
     mu_true: jnp.ndarray  # () friction the true runway returns at the true slip (-)
     mu_peak: jnp.ndarray  # () peak friction of the true runway curve (-)
     w_momentum: jnp.ndarray  # () wheel speed from the aircraft's momentum (rad/s)
+    friction_scale: jnp.ndarray  # () learnt scale of the reported curve (-), 1 unless
+                                 # config.friction = "estimated"
 
 
 class Loop(NamedTuple):
@@ -101,6 +103,11 @@ class Loop(NamedTuple):
     dt: jnp.ndarray         # () step (s)
     peak_slip: jnp.ndarray  # () peak slip of the reported curve
     peak_friction: jnp.ndarray  # () peak friction of the true runway curve
+
+
+def friction_scale_at(scenario: Scenario, t):
+    """Multiplier of the true runway's friction at time ``t`` (:class:`Scenario`)."""
+    return jnp.where(t >= scenario.friction_step_time, scenario.friction_step_scale, 1.0)
 
 
 def premise_terms(xcheck, loop: Loop, scale):
@@ -227,7 +234,8 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
         dz1 = observer1_rhs(z1, u, ys, A1, a1, gains, model.B, model.C, model.G)
         dz2, dfa = observer2_rhs(z2, fa_hat, u, ys, A2, a2, gains, model.B, model.C, model.G,
                                  model.H)
-        dx = plant_rhs(tt, xs, u + jnp.sum(model.H[0] * fa_t), p, tau, cfg.load_transfer)
+        dx = plant_rhs(tt, xs, u + jnp.sum(model.H[0] * fa_t), p, tau, cfg.load_transfer,
+                       friction_scale_at(sc, tt))
         lo, hi = model.box.lower[0], model.box.upper[0]
         if cfg.scale_slip == "momentum":
             slip_source = wheel_slip(jnp.clip(fr.v_f, lo, hi),
@@ -239,7 +247,8 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
             brake_t = (brake_friction(ys[2], fr.v_f, p) if cfg.brake_feedforward
                        else jnp.zeros(()))
             dfr = friction_estimate_rhs(fr, ys[0], slip_source, p, cfg.friction_bandwidth, rate,
-                                        brake=brake_t)
+                                        brake=brake_t, scale_friction=cfg.scale_friction,
+                                        scale_bandwidth=cfg.scale_bandwidth or None)
             dmom = momentum_rhs(mom, fr.v_f, ys[1], ys[2], touchdown, p)
         else:
             dfr, dmom = jax.tree_util.tree_map(jnp.zeros_like, (fr, mom))
@@ -262,6 +271,7 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
     window, J = window_update(state.window, energy, k, dt, loop.evaluation.window, cfg.window,
                               active=active)
 
+    runway_scale = friction_scale_at(sc, t)
     true_theta = premises(x[0], x[1], p, p.nominal, cfg.factorization)
     raw_theta = premises(jnp.clip(xcheck2[0], 1e-3, None), xcheck2[1], p, p.nominal,
                          cfg.factorization)
@@ -273,8 +283,10 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
         alpha_obs1=alpha_o1, alpha_ctrl=alpha_c,
         premises_inside=inside_box(raw_theta, model.box, rtol=1e-9), active=active,
         mu_hat=mu_hat, guard=guard,
-        mu_true=friction_coefficient(wheel_slip(x[0], jnp.maximum(x[1], 0.0), p.R), p.runway),
-        mu_peak=loop.peak_friction, w_momentum=w_momentum)
+        mu_true=runway_scale * friction_coefficient(wheel_slip(x[0], jnp.maximum(x[1], 0.0), p.R),
+                                                    p.runway),
+        mu_peak=runway_scale * loop.peak_friction, w_momentum=w_momentum,
+        friction_scale=state.friction.scale)
     alarmed = (state.fallback > 0.0) | ((t >= ev.start) & (J[0] > ev.thresholds[0]))
     fallback = jnp.where(alarmed, jnp.minimum(state.fallback + dt / FALLBACK_RAMP, 1.0), 0.0)
     return (LoopState(x1, z1, z2, fa_hat, ref, latched, window, fr, J, mom, guard_hold,

@@ -45,12 +45,16 @@ class FrictionEstimate(NamedTuple):
     mu_ref: jnp.ndarray  # () reported curve at the measured slip, through the same filter (-)
     dmu_ref: jnp.ndarray  # () its derivative (1/s)
     scale: jnp.ndarray   # () scale c of the reported curve, mu_m ~ c MF_reported(lambda) (-)
+    v_g: jnp.ndarray     # () filtered ground speed of the ground-speed-only estimate (m/s)
+    mu_g: jnp.ndarray    # () ground-speed-only friction estimate (-), the same observer
+                         # without the brake-torque prediction
 
 
 def friction_estimate_init(y_v) -> FrictionEstimate:
     """Start at the first ground-speed sample, no braking friction, the reported curve."""
     zero = jnp.zeros(())
-    return FrictionEstimate(jnp.asarray(y_v, float), zero, zero, zero, jnp.ones(()))
+    y_v = jnp.asarray(y_v, float)
+    return FrictionEstimate(y_v, zero, zero, zero, jnp.ones(()), y_v, zero)
 
 
 def brake_friction(y_P, v, p: Params):
@@ -67,9 +71,21 @@ def friction_value(state: FrictionEstimate, brake=0.0):
     return state.mu_hat + brake
 
 
+def _fuselage_observer_rhs(v_f, mu, y_v, p: Params, bandwidth):
+    """``(dv_f/dt, dmu_hat/dt)`` of the observer on eq. (1)-(2) at the friction ``mu``."""
+    v = jnp.maximum(v_f, p.v_L)
+    main, nose = gear_loads(v, mu, p)
+    innovation = y_v - v_f
+    dv = ((residual_thrust(v, p) - aero_drag(v, p) - p.mu_n * nose - mu * main) / p.m
+          + 2.0 * DAMPING * bandwidth * innovation)
+    return dv, -(bandwidth**2 * p.m / main) * innovation
+
+
 def friction_estimate_rhs(state: FrictionEstimate, y_v, slip, p: Params,
                           bandwidth=FRICTION_BANDWIDTH, scale_rate=SCALE_RATE,
-                          floor: float = 0.3, brake=0.0) -> FrictionEstimate:
+                          floor: float = 0.3, brake=0.0,
+                          scale_friction: str = "estimate",
+                          scale_bandwidth=None) -> FrictionEstimate:
     """d/dt of :class:`FrictionEstimate`.
 
     ``v_f, mu_hat``: eq. (1)-(2) with ``mu_m`` estimated (module docstring); ``mu_hat``
@@ -85,20 +101,30 @@ def friction_estimate_rhs(state: FrictionEstimate, y_v, slip, p: Params,
     wheel's own inertia and damping torque, which is small and slow while the wheel is
     modulated: a change of the clamp force (an actuator fault, the brake-force loop ringing at
     the current limit) reaches the estimate without the observer's lag.
+
+    ``scale_friction``: the friction the scale learns from: ``"estimate"`` (``brake +
+    mu_hat``) or ``"ground_speed"``: ``v_g, mu_g``, the same observer without the brake
+    prediction, which lags the true friction through the same ``H`` as ``mu_ref`` (the brake
+    prediction leads it, and on a low-friction runway, where the wheel's inertia torque is a
+    large part of the brake torque, swings with the clamp-force modulation), at its own
+    natural frequency ``scale_bandwidth`` (rad/s; None: ``bandwidth``), with ``mu_ref``
+    through the same ``H``.  With ``"estimate"`` the states ``v_g, mu_g`` are held.
     """
-    v = jnp.maximum(state.v_f, p.v_L)
     mu = friction_value(state, brake)
-    main, nose = gear_loads(v, mu, p)
-    innovation = y_v - state.v_f
-    dv = ((residual_thrust(v, p) - aero_drag(v, p) - p.mu_n * nose - mu * main) / p.m
-          + 2.0 * DAMPING * bandwidth * innovation)
-    dmu = -(bandwidth**2 * p.m / main) * innovation
-    ddmu_ref = (bandwidth**2 * (magic_formula(slip, p.nominal) - state.mu_ref)
-                - 2.0 * DAMPING * bandwidth * state.dmu_ref)
+    dv, dmu = _fuselage_observer_rhs(state.v_f, mu, y_v, p, bandwidth)
+    reference_bandwidth = bandwidth
+    if scale_friction == "ground_speed":
+        reference_bandwidth = bandwidth if scale_bandwidth is None else scale_bandwidth
+        dv_g, dmu_g = _fuselage_observer_rhs(state.v_g, state.mu_g, y_v, p, reference_bandwidth)
+        mu = state.mu_g
+    else:
+        dv_g, dmu_g = jnp.zeros_like(state.v_g), jnp.zeros_like(state.mu_g)
+    ddmu_ref = (reference_bandwidth**2 * (magic_formula(slip, p.nominal) - state.mu_ref)
+                - 2.0 * DAMPING * reference_bandwidth * state.dmu_ref)
     informative = state.mu_ref > floor * p.nominal.D
     dscale = jnp.where(informative, scale_rate * (mu - state.scale * state.mu_ref)
                        / jnp.where(informative, state.mu_ref, 1.0), 0.0)
-    return FrictionEstimate(dv, dmu, state.dmu_ref, ddmu_ref, dscale)
+    return FrictionEstimate(dv, dmu, state.dmu_ref, ddmu_ref, dscale, dv_g, dmu_g)
 
 
 def scale_learning_rate(t, J1, J1_threshold, start, scale_rate, tracking, gate):

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from studies.commands import add_command
 from studies.commands.model import add_param_options, params_from_args
-from studies.landing import FAULT_SPEC_HELP
+from studies.landing import FAULT_SPEC_HELP, LOOPS
 
 DESCRIPTION = """\
 Fly one landing and plot it.
@@ -25,9 +25,17 @@ current, J1/J2 with thresholds, fault estimates against the true faults; fault w
 shaded, alarms marked) and DIR/simulate.json (options and metrics), and prints the metrics
 with units.
 
+--loop robust: the runway-robust loop of the committed robustness study (docs/method.md
+section 3a: friction estimate, momentum wheel speed and residual, anti-lock guard, sensor
+fallback; gains over the friction box mu_m in [mu_L, 1.3]; alarms from 2 s), with that study's
+thresholds J1_th = 2.81, J2_th = 1.09 unless --thresholds is given.
+--friction-step SCALE@T: from T seconds on the true runway returns SCALE times its friction at
+every slip (a wet patch: 0.7@5); the reported runway stays.
+
 Examples:
   eabs simulate --sensor-fault stuck@6 --actuator-fault loe:0.3@8 --out out/sim
   eabs simulate --runway wet --nominal dry --mass 5500 --no-ftc --out out/sim_wet
+  eabs simulate --loop robust --runway dry --D-scale 0.8 --friction-step 0.7@5 --out out/robust
   eabs simulate --open-loop --current 8 --out out/open
 
 --open-loop: constant motor current from x(0) = [v0, w0, Pa0, wm0], no controller, until
@@ -66,9 +74,14 @@ def register(subparsers) -> None:
     parser.add_argument("--gains", type=Path, default=None,
                         help="gains file from eabs synth (default: synthesised for the reported "
                              "runway and mass, or from the gains cache)")
-    parser.add_argument("--scheme", default="estimate", choices=("estimate", "paper"),
-                        help="isolation scheme: J1/J2 on the fault estimates, or on the output "
-                             "residuals of Observers 1/2")
+    parser.add_argument("--loop", default="paper", choices=LOOPS,
+                        help="the paper's loop or the runway-robust loop (see below)")
+    parser.add_argument("--friction-step", default=None, metavar="SCALE@T",
+                        help="true friction x SCALE from T s on (e.g. 0.7@5; default: none)")
+    parser.add_argument("--scheme", default=None, choices=("estimate", "paper"),
+                        help="isolation scheme of the paper loop: J1/J2 on the fault estimates, or "
+                             "on the output residuals of Observers 1/2 (default: estimate; "
+                             "--loop robust has its own)")
     parser.add_argument("--target", default="0.1",
                         help="slip reference lambda*, or auto = 0.8 x the peak slip of the "
                              "reported curve")
@@ -120,6 +133,10 @@ def true_params(args):
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
     overrides = {} if args.mass is None else {"m": args.mass}
+    if getattr(args, "loop", "paper") == "robust":
+        from studies.landing import ROBUST_MU_U
+
+        overrides["mu_U"] = ROBUST_MU_U     # the robust design's friction premise box
     if args.v0 is not None:
         if not (math.isfinite(args.v0) and args.v0 > 0):
             raise ValueError(f"--v0 must be a positive speed in m/s, got {args.v0}")
@@ -145,8 +162,10 @@ def landing_options(args, p):
             raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
     if args.calibration_runs < 1:
         raise ValueError(f"--calibration-runs must be >= 1, got {args.calibration_runs}")
-    if args.t_final <= 1.0:
-        raise ValueError(f"--t-final {args.t_final} s: alarms are evaluated from 1 s; use > 1")
+    start = 2.0 if args.loop == "robust" else 1.0
+    if args.t_final <= start:
+        raise ValueError(f"--t-final {args.t_final} s: alarms are evaluated from {start:g} s; "
+                         f"use > {start:g}")
     if args.target == "auto":
         from eabs_jax.tyre import peak_slip
 
@@ -158,8 +177,13 @@ def landing_options(args, p):
             raise ValueError(f"--target must be a slip in (0, 1) or auto, got {args.target!r}") from None
         if not 0 < target < 1:
             raise ValueError(f"--target must be a slip in (0, 1) or auto, got {target}")
+    if args.loop == "robust" and args.scheme is not None:
+        raise ValueError("--scheme chooses the paper loop's residuals; --loop robust has its own "
+                         "(the momentum wheel-speed residual): drop --scheme")
     return LandingOptions(factorization=args.factorization, design=args.design,
-                          fa_update=args.fa_update, scheme=args.scheme, ftc=not args.no_ftc,
+                          fa_update=args.fa_update, scheme=args.scheme or "estimate",
+                          ftc=not args.no_ftc, loop=args.loop,
+                          eval_start=2.0 if args.loop == "robust" else 1.0,
                           load_transfer=args.load_transfer, target=float(target), dt=args.dt,
                           t_final=args.t_final, window=args.window, margin=args.margin,
                           calibration_runs=args.calibration_runs, seed=args.seed,
@@ -178,6 +202,23 @@ def parse_thresholds(text):
     return values
 
 
+def parse_friction_step(text, t_final: float):
+    """``SCALE@T`` of ``--friction-step`` as ``(T, SCALE)``; None gives no change."""
+    if text is None:
+        return math.inf, 1.0
+    try:
+        scale, onset = (float(part) for part in text.split("@"))
+    except ValueError:
+        raise ValueError(f"--friction-step expects SCALE@T (e.g. 0.7@5), got {text!r}") from None
+    if not (math.isfinite(scale) and scale > 0):
+        raise ValueError(f"--friction-step: the friction scale must be a positive number, got "
+                         f"{scale}")
+    if not (math.isfinite(onset) and 0 <= onset < t_final):
+        raise ValueError(f"--friction-step: the time {onset} s must be in [0, --t-final "
+                         f"{t_final:g} s)")
+    return onset, scale
+
+
 def scenario_of(args, options):
     from eabs_jax.closed_loop import make_scenario
     from studies.landing import load_scenario_faults, parse_fault_spec
@@ -189,7 +230,9 @@ def scenario_of(args, options):
     else:
         faults = {ch: parse_fault_spec(getattr(args, f"{ch}_fault"), ch, options.t_final,
                                        args.fault_frequency) for ch in ("sensor", "actuator")}
-    return make_scenario(faults.get("sensor"), faults.get("actuator"), target=options.target)
+    onset, scale = parse_friction_step(args.friction_step, options.t_final)
+    return make_scenario(faults.get("sensor"), faults.get("actuator"), target=options.target,
+                         friction_step_time=onset, friction_step_scale=scale)
 
 
 def landing_gains(args, p, nominal, options):
@@ -207,8 +250,10 @@ def landing_gains(args, p, nominal, options):
         source = str(args.gains)
     else:
         from studies.gains_cache import cached_design
+        from studies.landing import ROBUST_MU_U
 
-        design_point = make_params(nominal, m=float(p.m))
+        wide = {"mu_U": ROBUST_MU_U} if options.loop == "robust" else {}
+        design_point = make_params(nominal, m=float(p.m), **wide)
         gains, _meta, source = cached_design(design_point, options.factorization,
                                              options.design, options.fa_update)
     check_gains(gains, ts_model(p, options.factorization))
@@ -217,13 +262,18 @@ def landing_gains(args, p, nominal, options):
 
 def run_closed_loop(args) -> int:
     from studies.figures import landing_figure
-    from studies.landing import calibrated_thresholds, fly, landing_metrics, loop_config, metrics_text
+    from studies.landing import (ROBUST_THRESHOLDS, calibrated_thresholds, fly, landing_metrics,
+                                 loop_config, metrics_text)
     from studies.progress import stage, wrote
 
     p, nominal = true_params(args)
     options = landing_options(args, p)
     scenario = scenario_of(args, options)
     fixed = parse_thresholds(args.thresholds)
+    if fixed is None and options.loop == "robust":
+        fixed, threshold_source = list(ROBUST_THRESHOLDS), "robustness study"
+    else:
+        threshold_source = "given" if fixed else "calibrated"
     out = None if args.out is None else Path(args.out)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -241,11 +291,15 @@ def run_closed_loop(args) -> int:
                "reported_runway": nominal, "mass_kg": float(p.m), "v0_m_s": float(p.v0),
                "sensor_fault": str(args.scenario or args.sensor_fault),
                "actuator_fault": str(args.scenario or args.actuator_fault),
-               "gains": source, "thresholds_source": "given" if fixed else "calibrated",
+               "friction_step": args.friction_step, "loop": options.loop,
+               "gains": source, "thresholds_source": threshold_source,
                "options": {k: v for k, v in vars(options).items()}, "metrics": metrics}
     written = []
     if out is not None:
-        title = (f"{'FTC' if options.ftc else 'no FTC'}, runway {args.runway}"
+        step = ("" if args.friction_step is None else
+                f" (friction x{scenario.friction_step_scale:g} from {scenario.friction_step_time:g} s)")
+        title = (f"{options.loop} loop, {'FTC' if options.ftc else 'no FTC'}, runway "
+                 f"{args.runway}{step}"
                  f"{'' if (args.B_scale, args.D_scale) == (1, 1) else f' (B x{args.B_scale:g}, D x{args.D_scale:g})'}"
                  f", reported {nominal}, m = {float(p.m):g} kg, v0 = {float(p.v0):g} m/s; "
                  f"f_s {summary['sensor_fault']}, f_a {summary['actuator_fault']}")
@@ -258,7 +312,8 @@ def run_closed_loop(args) -> int:
         print(json.dumps(summary, indent=2))
     else:
         print(f"runway {args.runway} (reported {nominal}), m = {float(p.m):g} kg, v0 = "
-              f"{float(p.v0):g} m/s, FTC {'on' if options.ftc else 'off'}, gains: {source}")
+              f"{float(p.v0):g} m/s, {options.loop} loop, FTC {'on' if options.ftc else 'off'}, "
+              f"gains: {source}, thresholds: {threshold_source}")
         print(metrics_text(metrics))
         if metrics["stopping_distance_m"] is None:
             print(f"not stopped within the horizon {options.t_final:g} s (v > v_L = "

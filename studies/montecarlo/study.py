@@ -40,7 +40,8 @@ STUDY_KEYS = ("name", "seed", "n", "t_final", "dt", "window", "eval_start", "mem
 LOOP_KEYS = ("factorization", "scheme", "ftc", "load_transfer", "reference", "window", "friction",
              "guard", "guard_margin", "guard_slip", "guard_release", "guard_hold",
              "wheel_speed_bound", "ftc_sensor", "brake_feedforward", "sensor_fallback",
-             "friction_bandwidth", "scale_rate", "scale_slip",
+             "friction_bandwidth", "scale_rate", "scale_slip", "scale_friction",
+             "scale_bandwidth",
              "learn_gate", "target_scale", "scale_tracking", "fallback_target_scale",
              "controller", "plant_substeps", "precision")
 SAMPLE_KEYS = ("mass", "v0", "target", "noise_scale", "disturbance_scale")
@@ -196,14 +197,14 @@ def _loop(table, window, dt) -> LoopConfig:
                              or not isinstance(table[key], (int, float))
                              or not math.isfinite(table[key]) or table[key] <= 0):
             raise ValueError(f"[loop].{key} must be a positive finite number, got {table[key]!r}")
-    for key in ("scale_tracking", "wheel_speed_bound", "guard_hold"):
+    for key in ("scale_tracking", "wheel_speed_bound", "guard_hold", "scale_bandwidth"):
         value = table.get(key, 0.0)
         if (isinstance(value, bool) or not isinstance(value, (int, float))
                 or not math.isfinite(value) or value < 0):
             raise ValueError(f"[loop].{key} must be a finite number >= 0, got {value!r}")
     if "plant_substeps" in table:
         _int(table["plant_substeps"], "[loop].plant_substeps", 1, 100)
-    for key in ("controller", "precision"):
+    for key in ("controller", "precision", "scale_friction"):
         if key in table and not isinstance(table[key], str):
             raise ValueError(f"[loop].{key} must be a string, got {table[key]!r}")
     capacity = window_capacity(window, dt)

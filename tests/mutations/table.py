@@ -154,4 +154,18 @@ MUTATIONS = [
                  'key=lambda k: (history[k]["loss"], k))')],
          tests=["tests/test_claims.py::test_tuner_returns_the_iterate_of_lowest_exact_objective_"
                 "not_the_last"]),
+    dict(name="friction step ignored by the plant",
+         defect="the runway keeps its friction after Scenario.friction_step_time",
+         edits=[("eabs_jax/closed_loop/step.py",
+                 "                       friction_scale_at(sc, tt))",
+                 "                       1.0)")],
+         tests=["tests/test_robust_options.py::test_robust_loop_tracks_a_30_percent_friction_"
+                "step_without_a_sensor_alarm"]),
+    dict(name="curve scale from the brake-torque estimate",
+         defect='scale_friction = "ground_speed" still learns from the estimate with the '
+                'brake-torque prediction',
+         edits=[("eabs_jax/estimation/friction.py", "        mu = state.mu_g\n",
+                 "        mu = mu\n")],
+         tests=["tests/test_robust_options.py::test_friction_estimate_at_the_operating_slip_"
+                "within_half_a_second"]),
 ]
