@@ -240,23 +240,23 @@ def test_vmap_over_keys_matches_single_runs():
     assert np.unique(np.asarray(batched.peak_J1)).size == 3     # different noise, different J
 
 
-def test_gradient_through_the_loop_matches_finite_differences_and_the_checkpointed_one():
-    """Reverse mode through the loop against central differences; with
-    ``LoopConfig(checkpoint=True)`` (rematerialised scan body) and ``checkpoint="segment"``
-    (checkpointed segments of about sqrt(n) steps) the same gradient to 1e-10."""
+def test_checkpointed_gradients_through_the_loop_match_finite_differences():
+    """Reverse mode through the loop with ``LoopConfig(checkpoint=True)`` (rematerialised scan
+    body) against central differences; ``checkpoint="segment"`` (checkpointed segments of about
+    sqrt(n) steps) gives the same gradient to 1e-10.  Reverse mode without checkpointing is
+    checked against central differences through the loop in tests/test_tuning_lmi.py (the
+    Theorem 1 layer's eps through the simulation)."""
     scenario = make_scenario()
     ev = default_evaluation(start=0.5)
-    def loss(target, checkpoint=False):
+    def loss(target, checkpoint):
         sc = scenario._replace(target=target, noise_scale=0.0, disturbance_scale=0.0)
         return simulate_jit(PARAMS, gains(), sc, jax.random.PRNGKey(0), ev, 1e-3, 1500,
                             LoopConfig(checkpoint=checkpoint)).final.x[0]
-    g = jax.grad(loss)(0.1)
-    fd = (loss(0.1 + 1e-5) - loss(0.1 - 1e-5)) / 2e-5
+    g = jax.grad(lambda t: loss(t, True))(0.1)
+    fd = (loss(0.1 + 1e-5, "none") - loss(0.1 - 1e-5, "none")) / 2e-5
     assert np.isfinite(g) and abs(g - fd) <= 1e-4 * abs(fd)
     assert g < 0    # more slip target, more braking, lower speed
-    g_checkpointed = jax.grad(lambda t: loss(t, checkpoint=True))(0.1)
-    assert abs(float(g_checkpointed) - float(g)) <= 1e-10 * abs(float(g))
-    g_segments = jax.grad(lambda t: loss(t, checkpoint="segment"))(0.1)
+    g_segments = jax.grad(lambda t: loss(t, "segment"))(0.1)
     assert abs(float(g_segments) - float(g)) <= 1e-10 * abs(float(g))
 
 
