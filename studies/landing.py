@@ -127,6 +127,8 @@ LOOPS = ("paper", "robust")
 ROBUST_THRESHOLDS = (2.81, 1.09)
 #: Friction premise box of the robust design, ``mu_m in [mu_L, ROBUST_MU_U]``.
 ROBUST_MU_U = 1.3
+#: Evaluation start (s) of the robust loop: the curve scale learns at the full rate before it.
+ROBUST_EVAL_START = 2.0
 
 
 def calibrated_thresholds(params, gains, options: LandingOptions, config) -> np.ndarray:

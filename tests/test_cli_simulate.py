@@ -69,11 +69,18 @@ def test_robust_loop_simulate_on_a_friction_step(tmp_path, capsys):
     assert "robust loop" in printed and "learnt scale of the reported curve" in printed
 
 
-def test_robust_thresholds_are_the_committed_robust_study_thresholds():
+def test_robust_loop_constants_are_the_committed_robust_study():
+    """``--loop robust``: the thresholds, friction box and evaluation start of
+    docs/results/robust/robust.toml and its summary."""
     from pathlib import Path
 
-    from studies.landing import ROBUST_THRESHOLDS
+    from studies.landing import ROBUST_EVAL_START, ROBUST_MU_U, ROBUST_THRESHOLDS
+    from studies.montecarlo.study import load_study
 
-    summary = Path(__file__).resolve().parents[1] / "docs/results/robust/robust.summary.json"
-    np.testing.assert_allclose(ROBUST_THRESHOLDS, json.loads(summary.read_text())["thresholds"],
+    robust = Path(__file__).resolve().parents[1] / "docs/results/robust"
+    np.testing.assert_allclose(ROBUST_THRESHOLDS,
+                               json.loads((robust / "robust.summary.json").read_text())["thresholds"],
                                rtol=3e-3)
+    study = load_study(robust / "robust.toml")
+    assert study.eval_start == ROBUST_EVAL_START
+    assert study.base_params("dry").mu_U == ROBUST_MU_U

@@ -221,7 +221,6 @@ class Scenario(NamedTuple):
     friction_step_scale: float = 1.0  # true friction multiplier from that time on (-)
 
 
-
 def make_scenario(sensor: FaultProfile | None = None, actuator: FaultProfile | None = None,
                   target: float = 0.1, noise_scale: float = 1.0, disturbance_scale: float = 1.0,
                   reference_bandwidth: float = 30.0, friction_step_time: float = float("inf"),

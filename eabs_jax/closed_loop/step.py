@@ -248,7 +248,7 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
                        else jnp.zeros(()))
             dfr = friction_estimate_rhs(fr, ys[0], slip_source, p, cfg.friction_bandwidth, rate,
                                         brake=brake_t, scale_friction=cfg.scale_friction,
-                                        scale_bandwidth=cfg.scale_bandwidth or None)
+                                        scale_bandwidth=cfg.scale_bandwidth)
             dmom = momentum_rhs(mom, fr.v_f, ys[1], ys[2], touchdown, p)
         else:
             dfr, dmom = jax.tree_util.tree_map(jnp.zeros_like, (fr, mom))

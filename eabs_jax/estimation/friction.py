@@ -85,7 +85,7 @@ def friction_estimate_rhs(state: FrictionEstimate, y_v, slip, p: Params,
                           bandwidth=FRICTION_BANDWIDTH, scale_rate=SCALE_RATE,
                           floor: float = 0.3, brake=0.0,
                           scale_friction: str = "estimate",
-                          scale_bandwidth=None) -> FrictionEstimate:
+                          scale_bandwidth=0.0) -> FrictionEstimate:
     """d/dt of :class:`FrictionEstimate`.
 
     ``v_f, mu_hat``: eq. (1)-(2) with ``mu_m`` estimated (module docstring); ``mu_hat``
@@ -107,20 +107,20 @@ def friction_estimate_rhs(state: FrictionEstimate, y_v, slip, p: Params,
     prediction, which lags the true friction through the same ``H`` as ``mu_ref`` (the brake
     prediction leads it, and on a low-friction runway, where the wheel's inertia torque is a
     large part of the brake torque, swings with the clamp-force modulation), at its own
-    natural frequency ``scale_bandwidth`` (rad/s; None: ``bandwidth``), with ``mu_ref``
+    natural frequency ``scale_bandwidth`` (rad/s; 0: ``bandwidth``), with ``mu_ref``
     through the same ``H``.  With ``"estimate"`` the states ``v_g, mu_g`` are held.
     """
     mu = friction_value(state, brake)
     dv, dmu = _fuselage_observer_rhs(state.v_f, mu, y_v, p, bandwidth)
-    reference_bandwidth = bandwidth
+    omega_ref = bandwidth       # natural frequency of the mu_ref filter: that of the scale's mu
     if scale_friction == "ground_speed":
-        reference_bandwidth = bandwidth if scale_bandwidth is None else scale_bandwidth
-        dv_g, dmu_g = _fuselage_observer_rhs(state.v_g, state.mu_g, y_v, p, reference_bandwidth)
+        omega_ref = scale_bandwidth or bandwidth
+        dv_g, dmu_g = _fuselage_observer_rhs(state.v_g, state.mu_g, y_v, p, omega_ref)
         mu = state.mu_g
     else:
         dv_g, dmu_g = jnp.zeros_like(state.v_g), jnp.zeros_like(state.mu_g)
-    ddmu_ref = (reference_bandwidth**2 * (magic_formula(slip, p.nominal) - state.mu_ref)
-                - 2.0 * DAMPING * reference_bandwidth * state.dmu_ref)
+    ddmu_ref = (omega_ref**2 * (magic_formula(slip, p.nominal) - state.mu_ref)
+                - 2.0 * DAMPING * omega_ref * state.dmu_ref)
     informative = state.mu_ref > floor * p.nominal.D
     dscale = jnp.where(informative, scale_rate * (mu - state.scale * state.mu_ref)
                        / jnp.where(informative, state.mu_ref, 1.0), 0.0)

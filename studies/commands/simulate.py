@@ -133,7 +133,7 @@ def true_params(args):
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
     overrides = {} if args.mass is None else {"m": args.mass}
-    if getattr(args, "loop", "paper") == "robust":
+    if args.loop == "robust":
         from studies.landing import ROBUST_MU_U
 
         overrides["mu_U"] = ROBUST_MU_U     # the robust design's friction premise box
@@ -162,7 +162,9 @@ def landing_options(args, p):
             raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
     if args.calibration_runs < 1:
         raise ValueError(f"--calibration-runs must be >= 1, got {args.calibration_runs}")
-    start = 2.0 if args.loop == "robust" else 1.0
+    from studies.landing import ROBUST_EVAL_START
+
+    start = ROBUST_EVAL_START if args.loop == "robust" else 1.0
     if args.t_final <= start:
         raise ValueError(f"--t-final {args.t_final} s: alarms are evaluated from {start:g} s; "
                          f"use > {start:g}")
@@ -183,7 +185,7 @@ def landing_options(args, p):
     return LandingOptions(factorization=args.factorization, design=args.design,
                           fa_update=args.fa_update, scheme=args.scheme or "estimate",
                           ftc=not args.no_ftc, loop=args.loop,
-                          eval_start=2.0 if args.loop == "robust" else 1.0,
+                          eval_start=start,
                           load_transfer=args.load_transfer, target=float(target), dt=args.dt,
                           t_final=args.t_final, window=args.window, margin=args.margin,
                           calibration_runs=args.calibration_runs, seed=args.seed,
