@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from studies.cli import main
+from studies.landing import ROBUST_THRESHOLDS
 
 
 def test_closed_loop_simulate_writes_figure_json_and_metrics(tmp_path, capsys):
@@ -63,7 +64,7 @@ def test_robust_loop_simulate_on_a_friction_step(tmp_path, capsys):
     m = summary["metrics"]
     assert summary["loop"] == "robust" and summary["friction_step"] == "0.7@2.5"
     assert summary["thresholds_source"] == "robustness study"
-    assert (m["J1_threshold"], m["J2_threshold"]) == (2.81, 1.09)
+    assert (m["J1_threshold"], m["J2_threshold"]) == ROBUST_THRESHOLDS
     assert not m["sensor_alarm"] and not m["actuator_alarm"] and not m["lockup"]
     assert 0.7 < m["friction_scale_final"] < 0.95
     assert "robust loop" in printed and "learnt scale of the reported curve" in printed
@@ -74,7 +75,7 @@ def test_robust_loop_constants_are_the_committed_robust_study():
     docs/results/robust/robust.toml and its summary."""
     from pathlib import Path
 
-    from studies.landing import ROBUST_EVAL_START, ROBUST_MU_U, ROBUST_THRESHOLDS
+    from studies.landing import ROBUST_EVAL_START, ROBUST_MU_U
     from studies.montecarlo.study import load_study
 
     robust = Path(__file__).resolve().parents[1] / "docs/results/robust"

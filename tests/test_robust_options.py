@@ -256,3 +256,31 @@ def test_friction_estimate_at_the_operating_slip_within_half_a_second(preset):
     # is what brings the estimate there (Burckhardt's curve has another shape)
     if preset != "burckhardt_dry":
         assert abs(float(run.final.friction.scale) - 0.8) < FRICTION_BOUND[preset]
+
+
+def test_deceleration_guard_keeps_the_wheels_of_the_studys_two_lock_ups_rolling(wide_gains):
+    """The two landings of the committed robustness study (``robust.toml``, seed 2) that locked
+    with the slip guards alone (9385: dry, sensor and actuator drift; 8344: Burckhardt's
+    surface, sensor drift and an actuator bias that ends after the sensor alarm): the slip
+    guards read the lagging momentum wheel speed in the degraded mode; the release on the
+    measured wheel deceleration keeps both wheels rolling."""
+    from pathlib import Path
+
+    from eabs_jax.batch import base_key
+    from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
+    from eabs_jax.closed_loop import ROBUST_LOOP
+    from studies.landing import ROBUST_EVAL_START, ROBUST_THRESHOLDS
+    from studies.montecarlo.study import load_study
+
+    study = load_study(Path(__file__).resolve().parents[1] / "docs/results/robust/robust.toml")
+    evaluation = default_evaluation(study.window, ROBUST_THRESHOLDS, ROBUST_EVAL_START)
+    for run in (9385, 8344):
+        sample = sample_run(study.space, base_key(study.seed), run)
+        assert int(sample.reported) == 0                  # reported dry: the wide_gains preset
+        results = {decel: simulate(run_params(study.base_params("dry"), sample), wide_gains,
+                                   run_scenario(sample, study.reference_bandwidth), sample.key,
+                                   evaluation, dt=study.dt, t_final=study.t_final,
+                                   config=study.loop._replace(guard_deceleration=decel))
+                   for decel in (0.0, ROBUST_LOOP["guard_deceleration"])}
+        assert bool(results[0.0].metrics.lockup), run
+        assert not bool(results[ROBUST_LOOP["guard_deceleration"]].metrics.lockup), run

@@ -23,13 +23,14 @@ PRECISIONS = ("float64", "float32")
 #: The runway-robust loop's options (docs/method.md section 3a; the loop of the committed
 #: robustness study docs/results/robust/robust.toml): friction estimated on line (the curve
 #: scale from a ground-speed-only estimate at 4.5 rad/s), momentum wheel speed for J1, the
-#: sensor correction and the guard, guard release through the references, sensor fallback with
-#: a degraded target.  ``LoopConfig(**ROBUST_LOOP)``.
+#: sensor correction and the guard (slip and wheel deceleration), guard release through the
+#: references, sensor fallback with a degraded target.  ``LoopConfig(**ROBUST_LOOP)``.
 ROBUST_LOOP = dict(scheme="momentum", friction="estimated", scale_rate=10.0, guard=True,
                    guard_margin=0.05, scale_tracking=0.1, learn_gate=0.25, ftc_sensor="momentum",
-                   guard_slip="both", guard_release="reference", brake_feedforward=True,
+                   guard_slip="both", guard_release="reference", guard_deceleration=150.0,
+                   brake_feedforward=True,
                    scale_friction="ground_speed", scale_bandwidth=4.5,
-                   sensor_fallback=True, fallback_target_scale=0.6)
+                   sensor_fallback=True, fallback_target_scale=0.8)
 
 
 class LoopConfig(NamedTuple):
@@ -70,6 +71,10 @@ class LoopConfig(NamedTuple):
     ``guard_release``: ``"reverse"`` (``u = -i_max`` while released) or ``"reference"`` (the
     clamp-force and motor-speed references go to zero and re-apply through the reference
     filter); ``guard_hold`` (s) keeps the release that long after the condition clears.
+    ``guard_deceleration`` (rad/s^2, 0 = off; needs ``guard``): the guard also releases while
+    the measured wheel speed's filtered derivative (bandwidth ``DECELERATION_BANDWIDTH``)
+    shows the wheel decelerating faster than that, the wheel-deceleration release of
+    production anti-skid systems (a sensor bias or slow drift does not hide it).
     ``brake_feedforward``: the friction estimate adds the quasi-static brake-torque friction
     of the measured clamp force (:func:`eabs_jax.estimation.brake_friction`), so it leads the
     fuselage deceleration instead of lagging it.  ``scale_friction``: the friction the curve
@@ -107,6 +112,7 @@ class LoopConfig(NamedTuple):
     guard_slip: str = "controller"
     guard_release: str = "reverse"
     guard_hold: float = 0.0
+    guard_deceleration: float = 0.0
     wheel_speed_bound: float = 0.0
     ftc_sensor: str = "observer"
     brake_feedforward: bool = False
@@ -184,6 +190,12 @@ class LoopConfig(NamedTuple):
             raise ValueError(f"wheel_speed_bound must be >= 0, got {self.wheel_speed_bound!r}")
         if not self.guard_hold >= 0:
             raise ValueError(f"guard_hold must be >= 0, got {self.guard_hold!r}")
+        if not (self.guard_deceleration >= 0 and np.isfinite(self.guard_deceleration)):
+            raise ValueError(f"guard_deceleration must be finite and >= 0 (0: off), got "
+                             f"{self.guard_deceleration!r}")
+        if self.guard_deceleration and not self.guard:
+            raise ValueError("guard_deceleration (the wheel-deceleration release of the guard) "
+                             "needs guard = true")
         if self.scale_slip not in SCALE_SLIPS:
             raise ValueError(f"unknown scale_slip {self.scale_slip!r}; choose one of "
                              f"{SCALE_SLIPS}")

@@ -56,7 +56,7 @@ def initial_loop_state(p: Params, gains: GainSet, model, capacity: int) -> LoopS
     return LoopState(x0, observer1_init(y0, gains, n_fs), observer2_init(y0, gains, n_fs),
                      jnp.zeros(model.H.shape[1]), reference_filter_init(), x0[1],
                      window_init(capacity), friction_estimate_init(y0[0]), jnp.zeros(2),
-                     momentum_init(y0[1], y0[0], p), jnp.zeros(()), jnp.zeros(()))
+                     momentum_init(y0[1], y0[0], p), jnp.zeros(()), jnp.zeros(()), y0[1])
 
 
 def make_loop(params: Params, gains: GainSet, scenario: Scenario, evaluation: Evaluation, dt,

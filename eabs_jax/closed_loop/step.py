@@ -41,6 +41,9 @@ from eabs_jax.tyre import friction_coefficient
 MOMENTUM_SLIP_TOLERANCE = 10.0
 #: Time (s) over which lambda* moves to its degraded value after a sensor alarm.
 FALLBACK_RAMP = 1.0
+#: Bandwidth (rad/s) of the filtered derivative of the measured wheel speed that the
+#: deceleration guard reads (``guard_deceleration``).
+DECELERATION_BANDWIDTH = 50.0
 
 
 class LoopState(NamedTuple):
@@ -61,6 +64,8 @@ class LoopState(NamedTuple):
     guard_hold: jnp.ndarray  # () time (s) the anti-lock guard keeps the brake released
     fallback: jnp.ndarray  # () 0 until J1 alarms, then rising at 1 / FALLBACK_RAMP per s
                            # to 1: the wheel-speed sensor is set aside (sensor_fallback)
+    wheel_lowpass: jnp.ndarray  # () measured wheel speed low-passed at
+                                # DECELERATION_BANDWIDTH (rad/s): the guard's wheel deceleration
 
 
 class StepSignals(NamedTuple):
@@ -198,6 +203,11 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
         slip_star = (1.0 - (1.0 - cfg.fallback_target_scale) * state.fallback) * slip_star
     triggered = (guard_releases(slip_hat, slip_momentum, v_f, slip_star, cfg, p) if cfg.guard
                  else jnp.zeros((), bool))
+    # filtered derivative of the measured wheel speed, omega_c (y_w - lowpass): a bias or a
+    # slow drift of the sensor leaves it unchanged, a wheel running into lock does not
+    wheel_deceleration = DECELERATION_BANDWIDTH * (state.wheel_lowpass - y[1])
+    if cfg.guard and cfg.guard_deceleration:
+        triggered = triggered | (wheel_deceleration > cfg.guard_deceleration)
     guard = triggered | (state.guard_hold > 0.0)
     guard_hold = jnp.where(triggered, cfg.guard_hold, jnp.maximum(state.guard_hold - dt, 0.0))
     Pa_star = clamp_force_target(v_hat, dv_hat, slip_star, p, scale if estimating else None)
@@ -289,5 +299,6 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
         friction_scale=state.friction.scale)
     alarmed = (state.fallback > 0.0) | ((t >= ev.start) & (J[0] > ev.thresholds[0]))
     fallback = jnp.where(alarmed, jnp.minimum(state.fallback + dt / FALLBACK_RAMP, 1.0), 0.0)
+    wheel_lowpass = state.wheel_lowpass - dt * wheel_deceleration
     return (LoopState(x1, z1, z2, fa_hat, ref, latched, window, fr, J, mom, guard_hold,
-                      fallback), signals)
+                      fallback, wheel_lowpass), signals)

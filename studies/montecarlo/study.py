@@ -38,7 +38,7 @@ SECTIONS = ("study", "loop", "gains", "params", "sample", "runway", "faults", "t
 STUDY_KEYS = ("name", "seed", "n", "t_final", "dt", "window", "eval_start", "memory_mb",
               "chunk_size", "lane_width", "reference_bandwidth")
 LOOP_KEYS = ("factorization", "scheme", "ftc", "load_transfer", "reference", "window", "friction",
-             "guard", "guard_margin", "guard_slip", "guard_release", "guard_hold",
+             "guard", "guard_margin", "guard_slip", "guard_release", "guard_hold", "guard_deceleration",
              "wheel_speed_bound", "ftc_sensor", "brake_feedforward", "sensor_fallback",
              "friction_bandwidth", "scale_rate", "scale_slip", "scale_friction",
              "scale_bandwidth",
@@ -197,7 +197,8 @@ def _loop(table, window, dt) -> LoopConfig:
                              or not isinstance(table[key], (int, float))
                              or not math.isfinite(table[key]) or table[key] <= 0):
             raise ValueError(f"[loop].{key} must be a positive finite number, got {table[key]!r}")
-    for key in ("scale_tracking", "wheel_speed_bound", "guard_hold", "scale_bandwidth"):
+    for key in ("scale_tracking", "wheel_speed_bound", "guard_hold", "scale_bandwidth",
+                "guard_deceleration"):
         value = table.get(key, 0.0)
         if (isinstance(value, bool) or not isinstance(value, (int, float))
                 or not math.isfinite(value) or value < 0):

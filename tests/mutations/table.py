@@ -168,4 +168,12 @@ MUTATIONS = [
                  "        mu = mu\n")],
          tests=["tests/test_robust_options.py::test_friction_estimate_at_the_operating_slip_"
                 "within_half_a_second"]),
+    dict(name="wheel-deceleration bound ten times too loose",
+         defect="guard_deceleration read in the wrong unit: the release fires only above ten "
+                "times the bound",
+         edits=[("eabs_jax/closed_loop/step.py",
+                 "(wheel_deceleration > cfg.guard_deceleration)",
+                 "(wheel_deceleration > 10.0 * cfg.guard_deceleration)")],
+         tests=["tests/test_robust_options.py::test_deceleration_guard_keeps_the_wheels_of_the_"
+                "studys_two_lock_ups_rolling"]),
 ]
