@@ -66,6 +66,7 @@ class LoopState(NamedTuple):
                            # to 1: the wheel-speed sensor is set aside (sensor_fallback)
     wheel_lowpass: jnp.ndarray  # () measured wheel speed low-passed at
                                 # DECELERATION_BANDWIDTH (rad/s): the guard's wheel deceleration
+                                # (held unless config.guard_deceleration)
 
 
 class StepSignals(NamedTuple):
@@ -203,11 +204,13 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
         slip_star = (1.0 - (1.0 - cfg.fallback_target_scale) * state.fallback) * slip_star
     triggered = (guard_releases(slip_hat, slip_momentum, v_f, slip_star, cfg, p) if cfg.guard
                  else jnp.zeros((), bool))
-    # filtered derivative of the measured wheel speed, omega_c (y_w - lowpass): a bias or a
-    # slow drift of the sensor leaves it unchanged, a wheel running into lock does not
-    wheel_deceleration = DECELERATION_BANDWIDTH * (state.wheel_lowpass - y[1])
+    wheel_lowpass = state.wheel_lowpass            # held unless the deceleration guard is on
     if cfg.guard and cfg.guard_deceleration:
+        # filtered derivative of the measured wheel speed, omega_c (y_w - lowpass): a bias or a
+        # slow drift of the sensor leaves it unchanged, a wheel running into lock does not
+        wheel_deceleration = DECELERATION_BANDWIDTH * (state.wheel_lowpass - y[1])
         triggered = triggered | (wheel_deceleration > cfg.guard_deceleration)
+        wheel_lowpass = state.wheel_lowpass - dt * wheel_deceleration
     guard = triggered | (state.guard_hold > 0.0)
     guard_hold = jnp.where(triggered, cfg.guard_hold, jnp.maximum(state.guard_hold - dt, 0.0))
     Pa_star = clamp_force_target(v_hat, dv_hat, slip_star, p, scale if estimating else None)
@@ -299,6 +302,5 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
         friction_scale=state.friction.scale)
     alarmed = (state.fallback > 0.0) | ((t >= ev.start) & (J[0] > ev.thresholds[0]))
     fallback = jnp.where(alarmed, jnp.minimum(state.fallback + dt / FALLBACK_RAMP, 1.0), 0.0)
-    wheel_lowpass = state.wheel_lowpass - dt * wheel_deceleration
     return (LoopState(x1, z1, z2, fa_hat, ref, latched, window, fr, J, mom, guard_hold,
                       fallback, wheel_lowpass), signals)

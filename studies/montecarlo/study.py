@@ -38,7 +38,8 @@ SECTIONS = ("study", "loop", "gains", "params", "sample", "runway", "faults", "t
 STUDY_KEYS = ("name", "seed", "n", "t_final", "dt", "window", "eval_start", "memory_mb",
               "chunk_size", "lane_width", "reference_bandwidth")
 LOOP_KEYS = ("factorization", "scheme", "ftc", "load_transfer", "reference", "window", "friction",
-             "guard", "guard_margin", "guard_slip", "guard_release", "guard_hold", "guard_deceleration",
+             "guard", "guard_margin", "guard_slip", "guard_release", "guard_hold",
+             "guard_deceleration",
              "wheel_speed_bound", "ftc_sensor", "brake_feedforward", "sensor_fallback",
              "friction_bandwidth", "scale_rate", "scale_slip", "scale_friction",
              "scale_bandwidth",
