@@ -195,7 +195,7 @@ def test_robust_loop_tracks_a_30_percent_friction_step_without_a_sensor_alarm(wi
     from eabs_jax.closed_loop import ROBUST_LOOP
 
     params = make_params(mu_U=1.3)
-    thresholds = (2.81, 1.09)   # docs/results/robust/README.md, robust design
+    thresholds = (2.83, 1.07)   # docs/results/robust/README.md, robust design
     scenario = make_scenario(target=0.8 * float(peak_slip(params.nominal)),
                              friction_step_time=4.0, friction_step_scale=step)
     run = simulate(params, wide_gains, scenario, jax.random.PRNGKey(3),
@@ -241,7 +241,7 @@ def test_friction_estimate_at_the_operating_slip_within_half_a_second(preset):
     gains_reported = cached_design(make_params(reported, mu_U=1.3), "paper")[0]
     run = simulate(params, gains_reported,
                    make_scenario(target=0.8 * float(peak_slip(params.nominal))),
-                   jax.random.PRNGKey(0), default_evaluation(thresholds=(2.81, 1.09), start=2.0),
+                   jax.random.PRNGKey(0), default_evaluation(thresholds=(2.83, 1.07), start=2.0),
                    dt=1e-3, t_final=1.5, config=config)
     t, x = np.asarray(run.trace.t), np.asarray(run.trace.x)
     slip = np.asarray(wheel_slip(x[:, 0], x[:, 1], params.R))
@@ -258,12 +258,15 @@ def test_friction_estimate_at_the_operating_slip_within_half_a_second(preset):
         assert abs(float(run.final.friction.scale) - 0.8) < FRICTION_BOUND[preset]
 
 
-def test_deceleration_guard_keeps_the_wheels_of_the_studys_two_lock_ups_rolling(wide_gains):
-    """The two landings of the committed robustness study (``robust.toml``, seed 2) that locked
-    with the slip guards alone (9385: dry, sensor and actuator drift; 8344: Burckhardt's
-    surface, sensor drift and an actuator bias that ends after the sensor alarm): the slip
-    guards read the lagging momentum wheel speed in the degraded mode; the release on the
-    measured wheel deceleration keeps both wheels rolling."""
+def test_deceleration_guard_keeps_the_wheels_of_the_studys_lock_ups_rolling(wide_gains):
+    """Three landings of the committed robustness study (``robust.toml``, seed 2) that locked
+    without the deceleration release: 9385 (dry, sensor and actuator drift) and 8344
+    (Burckhardt's surface, sensor drift and an actuator bias that ends after the sensor alarm),
+    where in the degraded mode the slip guards read the lagging momentum wheel speed, and 9903
+    (Burckhardt's surface, a stuck sensor and an actuator oscillation), where the stuck sensor
+    hides the wheel and only the release on the momentum wheel speed's deceleration sees it.
+    With the release (measured wheel speed, and the momentum one in the degraded mode) none
+    locks."""
     from pathlib import Path
 
     from eabs_jax.batch import base_key
@@ -274,7 +277,7 @@ def test_deceleration_guard_keeps_the_wheels_of_the_studys_two_lock_ups_rolling(
 
     study = load_study(Path(__file__).resolve().parents[1] / "docs/results/robust/robust.toml")
     evaluation = default_evaluation(study.window, ROBUST_THRESHOLDS, ROBUST_EVAL_START)
-    for run in (9385, 8344):
+    for run in (9385, 8344, 9903):
         sample = sample_run(study.space, base_key(study.seed), run)
         assert int(sample.reported) == 0                  # reported dry: the wide_gains preset
         results = {decel: simulate(run_params(study.base_params("dry"), sample), wide_gains,

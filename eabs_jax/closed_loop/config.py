@@ -24,13 +24,15 @@ PRECISIONS = ("float64", "float32")
 #: robustness study docs/results/robust/robust.toml): friction estimated on line (the curve
 #: scale from a ground-speed-only estimate at 4.5 rad/s), momentum wheel speed for J1, the
 #: sensor correction and the guard (slip and wheel deceleration), guard release through the
-#: references, sensor fallback with a degraded target.  ``LoopConfig(**ROBUST_LOOP)``.
+#: references, sensor fallback with a degraded target, the peak-slip search.
+#: ``LoopConfig(**ROBUST_LOOP)``.
 ROBUST_LOOP = dict(scheme="momentum", friction="estimated", scale_rate=10.0, guard=True,
                    guard_margin=0.05, scale_tracking=0.1, learn_gate=0.25, ftc_sensor="momentum",
                    guard_slip="both", guard_release="reference", guard_deceleration=150.0,
                    brake_feedforward=True,
                    scale_friction="ground_speed", scale_bandwidth=4.5,
-                   sensor_fallback=True, fallback_target_scale=0.8)
+                   sensor_fallback=True, fallback_target_scale=0.8,
+                   slip_search=True, slip_search_dither=0.1)
 
 
 class LoopConfig(NamedTuple):
@@ -75,6 +77,9 @@ class LoopConfig(NamedTuple):
     the measured wheel speed's filtered derivative (bandwidth ``DECELERATION_BANDWIDTH``)
     shows the wheel decelerating faster than that, the wheel-deceleration release of
     production anti-skid systems (a sensor bias or slow drift does not hide it).
+    ``slip_search``: lambda* follows the true curve's peak slip, found from the local
+    friction-slip elasticity (:mod:`eabs_jax.estimation.slip_search`), with a sinusoidal dither
+    of relative amplitude ``slip_search_dither`` on lambda* (0: none).
     ``brake_feedforward``: the friction estimate adds the quasi-static brake-torque friction
     of the measured clamp force (:func:`eabs_jax.estimation.brake_friction`), so it leads the
     fuselage deceleration instead of lagging it.  ``scale_friction``: the friction the curve
@@ -113,6 +118,8 @@ class LoopConfig(NamedTuple):
     guard_release: str = "reverse"
     guard_hold: float = 0.0
     guard_deceleration: float = 0.0
+    slip_search: bool = False
+    slip_search_dither: float = 0.0
     wheel_speed_bound: float = 0.0
     ftc_sensor: str = "observer"
     brake_feedforward: bool = False
@@ -196,6 +203,13 @@ class LoopConfig(NamedTuple):
         if self.guard_deceleration and not self.guard:
             raise ValueError("guard_deceleration (the wheel-deceleration release of the guard) "
                              "needs guard = true")
+        if self.slip_search and self.friction != "estimated":
+            raise ValueError('slip_search (the peak-slip search) needs friction = "estimated"')
+        if not (0.0 <= self.slip_search_dither < 0.5):
+            raise ValueError(f"slip_search_dither must be in [0, 0.5) (a relative amplitude), "
+                             f"got {self.slip_search_dither!r}")
+        if self.slip_search_dither and not self.slip_search:
+            raise ValueError("slip_search_dither is the dither of slip_search = true")
         if self.scale_slip not in SCALE_SLIPS:
             raise ValueError(f"unknown scale_slip {self.scale_slip!r}; choose one of "
                              f"{SCALE_SLIPS}")

@@ -17,7 +17,7 @@ from eabs_jax.closed_loop.config import LoopConfig, Scenario
 from eabs_jax.closed_loop.metrics import RunMetrics, accumulate, accumulators_init, finalize
 from eabs_jax.closed_loop.step import Loop, LoopState, StepSignals, loop_step
 from eabs_jax.control import reference_filter_init
-from eabs_jax.estimation import friction_estimate_init, momentum_init
+from eabs_jax.estimation import friction_estimate_init, momentum_init, slip_search_init
 from eabs_jax.evaluation import (BlockWindow, Evaluation, WindowState, alarms, window_capacity,
                                  window_init, window_lag)
 from eabs_jax.faults import fault_span
@@ -56,7 +56,8 @@ def initial_loop_state(p: Params, gains: GainSet, model, capacity: int) -> LoopS
     return LoopState(x0, observer1_init(y0, gains, n_fs), observer2_init(y0, gains, n_fs),
                      jnp.zeros(model.H.shape[1]), reference_filter_init(), x0[1],
                      window_init(capacity), friction_estimate_init(y0[0]), jnp.zeros(2),
-                     momentum_init(y0[1], y0[0], p), jnp.zeros(()), jnp.zeros(()), y0[1])
+                     momentum_init(y0[1], y0[0], p), jnp.zeros(()), jnp.zeros(()), y0[1],
+                     y0[1], slip_search_init(y0[2]))
 
 
 def make_loop(params: Params, gains: GainSet, scenario: Scenario, evaluation: Evaluation, dt,

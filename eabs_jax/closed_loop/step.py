@@ -8,8 +8,9 @@ then one joint RK4 step of plant (1)-(10), Observer 1 (14), Observer 2 (22), the
 filter and the friction estimate; then the residual window (17).  With
 ``config.friction = "estimated"`` the friction premise and the reference's friction come from
 the friction estimate, and with ``config.guard`` the anti-lock guard releases the brake while
-the controller's slip estimate exceeds ``lambda* + guard_margin``.  Pure jax.numpy; static
-options only.
+the controller's slip estimate exceeds ``lambda* + guard_margin``; with ``config.slip_search``
+lambda* comes from the peak-slip search (:mod:`eabs_jax.estimation.slip_search`).  Pure
+jax.numpy; static options only.
 """
 from __future__ import annotations
 
@@ -21,9 +22,10 @@ import jax.numpy as jnp
 from eabs_jax.closed_loop.config import LoopConfig, Scenario
 from eabs_jax.control import (ReferenceFilter, clamp_force_target, control_law,
                               reference_filter_rhs, reference_state, target_slip)
-from eabs_jax.estimation import (FrictionEstimate, MomentumEstimate, brake_friction,
+from eabs_jax.estimation import (FrictionEstimate, MomentumEstimate, SlipSearch, brake_friction,
                                  friction_estimate_rhs, friction_value, momentum_rhs,
-                                 momentum_wheel_speed, scale_learning_rate)
+                                 curve_elasticity, momentum_wheel_speed, scale_learning_rate,
+                                 searched_slip, slip_search_update)
 from eabs_jax.evaluation import Evaluation, WindowState, residual_energy, window_update
 from eabs_jax.faults import fault_signal, latch
 from eabs_jax.gains import GainSet
@@ -44,6 +46,8 @@ FALLBACK_RAMP = 1.0
 #: Bandwidth (rad/s) of the filtered derivative of the measured wheel speed that the
 #: deceleration guard reads (``guard_deceleration``).
 DECELERATION_BANDWIDTH = 50.0
+#: Time (s) over which the dither of the peak-slip search fades out before the evaluation start.
+SEARCH_TAPER = 0.25
 
 
 class LoopState(NamedTuple):
@@ -66,7 +70,12 @@ class LoopState(NamedTuple):
                            # to 1: the wheel-speed sensor is set aside (sensor_fallback)
     wheel_lowpass: jnp.ndarray  # () measured wheel speed low-passed at
                                 # DECELERATION_BANDWIDTH (rad/s): the guard's wheel deceleration
-                                # (held unless config.guard_deceleration)
+                                # (held unless config.guard_deceleration or slip_search)
+    momentum_lowpass: jnp.ndarray  # () momentum wheel speed low-passed at
+                                   # DECELERATION_BANDWIDTH (rad/s), the guard's wheel
+                                   # deceleration in the degraded mode (held unless
+                                   # config.guard_deceleration and sensor_fallback)
+    search: SlipSearch  # peak-slip search (held unless config.slip_search)
 
 
 class StepSignals(NamedTuple):
@@ -199,17 +208,41 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
     slip_star = target_slip(cfg.reference, sc.target, v_hat, p, loop.peak_slip)
     if cfg.target_scale != 1.0:
         slip_star = cfg.target_scale * slip_star
+    slip_searched, slip_design = slip_star, slip_star
+    if cfg.slip_search:
+        # the search runs in the brake-application phase, before the evaluation start (the
+        # wheel-speed sensor taken as healthy, as the momentum estimate does); its dither
+        # fades out over SEARCH_TAPER seconds so that the residuals never see it
+        dither = cfg.slip_search_dither * jnp.clip((loop.evaluation.start - t) / SEARCH_TAPER,
+                                                   0.0, 1.0)
+        slip_searched = searched_slip(state.search, slip_star, t, 0.0)
+        slip_star = searched_slip(state.search, slip_star, t, dither)
+    if cfg.slip_search and cfg.ftc and cfg.sensor_fallback:
+        # degraded mode: without the wheel-speed sensor a search that raised lambda* above the
+        # design target gives that up (over the same ramp)
+        slip_star = slip_star - state.fallback * jnp.maximum(slip_star - slip_design, 0.0)
     if cfg.ftc and cfg.sensor_fallback and cfg.fallback_target_scale != 1.0:
         # degraded mode: without the wheel-speed sensor, a target further below the peak
         slip_star = (1.0 - (1.0 - cfg.fallback_target_scale) * state.fallback) * slip_star
     triggered = (guard_releases(slip_hat, slip_momentum, v_f, slip_star, cfg, p) if cfg.guard
                  else jnp.zeros((), bool))
-    wheel_lowpass = state.wheel_lowpass            # held unless the deceleration guard is on
+    wheel_lowpass = state.wheel_lowpass    # held unless the deceleration guard or the search
+    momentum_lowpass = state.momentum_lowpass  # held unless the deceleration guard and fallback
+    # filtered derivative of the measured wheel speed, omega_c (y_w - lowpass): a bias or a
+    # slow drift of the sensor leaves it unchanged, a wheel running into lock does not
+    wheel_deceleration = DECELERATION_BANDWIDTH * (state.wheel_lowpass - y[1])
     if cfg.guard and cfg.guard_deceleration:
-        # filtered derivative of the measured wheel speed, omega_c (y_w - lowpass): a bias or a
-        # slow drift of the sensor leaves it unchanged, a wheel running into lock does not
-        wheel_deceleration = DECELERATION_BANDWIDTH * (state.wheel_lowpass - y[1])
         triggered = triggered | (wheel_deceleration > cfg.guard_deceleration)
+        if cfg.ftc and cfg.sensor_fallback:
+            # once the sensor is set aside (a stuck sensor hides the wheel), the release also
+            # reads the momentum wheel speed's filtered derivative; its low-pass follows
+            # w_tilde until then, so the switch reads as no deceleration
+            momentum_deceleration = DECELERATION_BANDWIDTH * (state.momentum_lowpass
+                                                              - w_momentum)
+            triggered = triggered | ((state.fallback > 0.0)
+                                     & (momentum_deceleration > cfg.guard_deceleration))
+            momentum_lowpass = state.momentum_lowpass - dt * momentum_deceleration
+    if (cfg.guard and cfg.guard_deceleration) or cfg.slip_search:
         wheel_lowpass = state.wheel_lowpass - dt * wheel_deceleration
     guard = triggered | (state.guard_hold > 0.0)
     guard_hold = jnp.where(triggered, cfg.guard_hold, jnp.maximum(state.guard_hold - dt, 0.0))
@@ -300,7 +333,16 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
                                                     p.runway),
         mu_peak=runway_scale * loop.peak_friction, w_momentum=w_momentum,
         friction_scale=state.friction.scale)
+    search = state.search
+    if cfg.slip_search:
+        # adapts while the brake is held before the evaluation start; a release of the guard
+        # takes back a raise of lambda*, also later
+        search = slip_search_update(state.search, t, state.wheel_lowpass, -wheel_deceleration,
+                                    y[2], state.friction.v_f, slip_searched,
+                                    curve_elasticity(slip_design, p.nominal),
+                                    (~guard) & touchdown & active, triggered & active,
+                                    dt, DECELERATION_BANDWIDTH, p)
     alarmed = (state.fallback > 0.0) | ((t >= ev.start) & (J[0] > ev.thresholds[0]))
     fallback = jnp.where(alarmed, jnp.minimum(state.fallback + dt / FALLBACK_RAMP, 1.0), 0.0)
     return (LoopState(x1, z1, z2, fa_hat, ref, latched, window, fr, J, mom, guard_hold,
-                      fallback, wheel_lowpass), signals)
+                      fallback, wheel_lowpass, momentum_lowpass, search), signals)

@@ -39,7 +39,7 @@ STUDY_KEYS = ("name", "seed", "n", "t_final", "dt", "window", "eval_start", "mem
               "chunk_size", "lane_width", "reference_bandwidth")
 LOOP_KEYS = ("factorization", "scheme", "ftc", "load_transfer", "reference", "window", "friction",
              "guard", "guard_margin", "guard_slip", "guard_release", "guard_hold",
-             "guard_deceleration",
+             "guard_deceleration", "slip_search", "slip_search_dither",
              "wheel_speed_bound", "ftc_sensor", "brake_feedforward", "sensor_fallback",
              "friction_bandwidth", "scale_rate", "scale_slip", "scale_friction",
              "scale_bandwidth",
@@ -189,7 +189,8 @@ def _int(value, where, low, high):
 
 def _loop(table, window, dt) -> LoopConfig:
     check_keys(table, LOOP_KEYS, "[loop]")
-    for key in ("ftc", "load_transfer", "guard", "brake_feedforward", "sensor_fallback"):
+    for key in ("ftc", "load_transfer", "guard", "brake_feedforward", "sensor_fallback",
+                "slip_search"):
         if key in table and not isinstance(table[key], bool):
             raise ValueError(f"[loop].{key} must be true or false")
     for key in ("guard_margin", "friction_bandwidth", "scale_rate", "learn_gate", "target_scale",
@@ -199,7 +200,7 @@ def _loop(table, window, dt) -> LoopConfig:
                              or not math.isfinite(table[key]) or table[key] <= 0):
             raise ValueError(f"[loop].{key} must be a positive finite number, got {table[key]!r}")
     for key in ("scale_tracking", "wheel_speed_bound", "guard_hold", "scale_bandwidth",
-                "guard_deceleration"):
+                "guard_deceleration", "slip_search_dither"):
         value = table.get(key, 0.0)
         if (isinstance(value, bool) or not isinstance(value, (int, float))
                 or not math.isfinite(value) or value < 0):

@@ -175,5 +175,28 @@ MUTATIONS = [
                  "(wheel_deceleration > cfg.guard_deceleration)",
                  "(wheel_deceleration > 10.0 * cfg.guard_deceleration)")],
          tests=["tests/test_robust_options.py::test_deceleration_guard_keeps_the_wheels_of_the_"
-                "studys_two_lock_ups_rolling"]),
+                "studys_lock_ups_rolling"]),
+    dict(name="peak-slip search reads the friction's dither off phase",
+         defect="the elasticity estimate takes the friction's quadrature part against the "
+                "slip's in-phase part (a lag read as slope)",
+         edits=[("eabs_jax/estimation/slip_search.py",
+                 "slope = jnp.sum(state.mu_phasor * state.slip_phasor)",
+                 "slope = jnp.sum(state.mu_phasor[::-1] * state.slip_phasor)")],
+         tests=["tests/test_slip_search.py::test_elasticity_estimate_matches_the_curve_under_"
+                "dither"]),
+    dict(name="peak-slip search adapts away from the target elasticity",
+         defect="the adaptation's sign is flipped: lambda* rises where the curve is flat",
+         edits=[("eabs_jax/estimation/slip_search.py",
+                 "ADAPTATION_GAIN * (elasticity_estimate(state) - target_elasticity)",
+                 "ADAPTATION_GAIN * (target_elasticity - elasticity_estimate(state))")],
+         tests=["tests/test_slip_search.py::test_search_moves_the_slip_towards_the_true_peak_"
+                "in_the_closed_loop"]),
+    dict(name="degraded mode without the momentum deceleration release",
+         defect="after a sensor alarm the deceleration release still reads only the (possibly "
+                "stuck) wheel-speed sensor",
+         edits=[("eabs_jax/closed_loop/step.py",
+                 "triggered = triggered | ((state.fallback > 0.0)",
+                 "triggered = triggered | ((state.fallback > 1.0)")],
+         tests=["tests/test_robust_options.py::test_deceleration_guard_keeps_the_wheels_of_the_"
+                "studys_lock_ups_rolling"]),
 ]
