@@ -140,6 +140,15 @@ def premise_terms(xcheck, loop: Loop, scale):
     return state_matrix(theta, p, fact), membership_weights(theta, box)
 
 
+def filtered_deceleration(lowpass, wheel_speed, dt):
+    """``(omega_c (lowpass - w), lowpass one step on)``: the deceleration of a wheel-speed
+    reading ``w`` as the derivative of its low-pass at ``omega_c = DECELERATION_BANDWIDTH``,
+    ``dlowpass/dt = omega_c (w - lowpass)``, updated once per step (forward Euler), as the
+    flight computer would."""
+    deceleration = DECELERATION_BANDWIDTH * (lowpass - wheel_speed)
+    return deceleration, lowpass - dt * deceleration
+
+
 def guard_releases(slip_controller, slip_momentum, v_f, slip_star, cfg: LoopConfig, p: Params):
     """Anti-lock guard condition: the slip read by ``cfg.guard_slip`` exceeds the target.
 
@@ -228,22 +237,21 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
                  else jnp.zeros((), bool))
     wheel_lowpass = state.wheel_lowpass    # held unless the deceleration guard or the search
     momentum_lowpass = state.momentum_lowpass  # held unless the deceleration guard and fallback
-    # filtered derivative of the measured wheel speed, omega_c (y_w - lowpass): a bias or a
-    # slow drift of the sensor leaves it unchanged, a wheel running into lock does not
-    wheel_deceleration = DECELERATION_BANDWIDTH * (state.wheel_lowpass - y[1])
+    # a bias or a slow drift of the sensor leaves the measured deceleration unchanged, a wheel
+    # running into lock does not
+    wheel_deceleration, wheel_lowpass_next = filtered_deceleration(state.wheel_lowpass, y[1], dt)
     if cfg.guard and cfg.guard_deceleration:
         triggered = triggered | (wheel_deceleration > cfg.guard_deceleration)
         if cfg.ftc and cfg.sensor_fallback:
             # once the sensor is set aside (a stuck sensor hides the wheel), the release also
-            # reads the momentum wheel speed's filtered derivative; its low-pass follows
-            # w_tilde until then, so the switch reads as no deceleration
-            momentum_deceleration = DECELERATION_BANDWIDTH * (state.momentum_lowpass
-                                                              - w_momentum)
+            # reads the momentum wheel speed's deceleration; its low-pass follows w_tilde until
+            # then, so the switch reads as no deceleration
+            momentum_deceleration, momentum_lowpass = filtered_deceleration(
+                state.momentum_lowpass, w_momentum, dt)
             triggered = triggered | ((state.fallback > 0.0)
                                      & (momentum_deceleration > cfg.guard_deceleration))
-            momentum_lowpass = state.momentum_lowpass - dt * momentum_deceleration
     if (cfg.guard and cfg.guard_deceleration) or cfg.slip_search:
-        wheel_lowpass = state.wheel_lowpass - dt * wheel_deceleration
+        wheel_lowpass = wheel_lowpass_next
     guard = triggered | (state.guard_hold > 0.0)
     guard_hold = jnp.where(triggered, cfg.guard_hold, jnp.maximum(state.guard_hold - dt, 0.0))
     Pa_star = clamp_force_target(v_hat, dv_hat, slip_star, p, scale if estimating else None)

@@ -57,12 +57,18 @@ def friction_estimate_init(y_v) -> FrictionEstimate:
     return FrictionEstimate(y_v, zero, zero, zero, jnp.ones(()), y_v, zero)
 
 
+def torque_friction(torque, v, p: Params):
+    """Friction coefficient whose tyre force balances the wheel ``torque`` (N m) of eq. (3),
+    ``torque = mu N1 R`` with the main-gear load ``n1 N1`` of eq. (2) at the speed ``v``."""
+    main, _ = gear_loads(jnp.maximum(v, p.v_L), 0.0, p)
+    return p.n1 * torque / (p.R * main)
+
+
 def brake_friction(y_P, v, p: Params):
     """Friction that balances the measured brake torque on a quasi-static wheel,
     ``k_b Pa = mu n1 N1 R / n1`` (eq. (2) with ``dw/dt = 0``): the tyre force the clamp force
     predicts, from a sensor that a wheel-speed fault does not reach."""
-    main, _ = gear_loads(jnp.maximum(v, p.v_L), 0.0, p)
-    return p.k_b * clamp_force(y_P) * p.n1 / (p.R * main)
+    return torque_friction(p.k_b * clamp_force(y_P), v, p)
 
 
 def friction_value(state: FrictionEstimate, brake=0.0):

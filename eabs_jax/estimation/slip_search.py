@@ -57,8 +57,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from eabs_jax.estimation.friction import torque_friction
 from eabs_jax.params import Params
-from eabs_jax.plant import clamp_force, gear_loads
+from eabs_jax.plant import clamp_force
 from eabs_jax.tyre import magic_formula
 
 #: Natural frequency (rad/s) of the slow means mu_bar, lambda_bar.
@@ -105,9 +106,8 @@ def slip_search_init(y_P) -> SlipSearch:
 def wheel_torque_friction(Pa_lowpass, w_lowpass, dw_lowpass, v_f, p: Params):
     """``mu_w``: the tyre force that eq. (3) needs for the filtered clamp force and wheel
     speed, ``n1 (k_b Pa + J_w dw/dt + B_w w) / (R n1 N1)``."""
-    main, _ = gear_loads(jnp.maximum(v_f, p.v_L), 0.0, p)
     torque = p.k_b * clamp_force(Pa_lowpass) + p.J_w * dw_lowpass + p.B_w * w_lowpass
-    return p.n1 * torque / (p.R * main)
+    return torque_friction(torque, v_f, p)
 
 
 def curve_elasticity(slip, curve):
