@@ -44,7 +44,7 @@ def cached_design(params, factorization: str = "paper", design: str = "theorem3"
                   fa_update: str = "paper", **options) -> tuple:
     """``(GainSet, metadata, source)``: from the cache when present, else synthesised with
     ``synthesis.design_gains`` and stored.  ``source`` is the cache file or ``"synthesised"``."""
-    from synthesis import design_gains, load_gains, save_gains
+    from synthesis import load_gains, save_gains
 
     directory = cache_dir()
     path = None
@@ -56,7 +56,7 @@ def cached_design(params, factorization: str = "paper", design: str = "theorem3"
                 return gains, meta, str(path)
             except Exception:  # noqa: BLE001 - unreadable, truncated or stale: synthesise again
                 pass
-    result = design_gains(params, factorization, design=design, fa_update=fa_update, **options)
+    result = _designed(params, factorization, design, fa_update, options)
     meta = None
     if path is not None:
         try:
@@ -69,3 +69,43 @@ def cached_design(params, factorization: str = "paper", design: str = "theorem3"
         except OSError:
             path = None   # read-only home: run without the cache
     return result.gains, meta, str(path) if path is not None else "synthesised"
+
+
+#: Designs of this process by the synthesis model's content (:func:`model_key`): parameter sets
+#: whose scaled vertex data are identical (the paper factorisation's presets under a common
+#: friction box ``mu_U``) share one synthesis.
+_DESIGNS: dict = {}
+
+
+def model_key(params, factorization: str, design: str, fa_update: str, options: dict) -> str:
+    """Hex sha256 of what ``synthesis.design_gains`` reads: the scaled (polytope) model's arrays
+    and the design options."""
+    import dataclasses
+
+    import numpy as np
+
+    from synthesis.scaling import polytope_model
+
+    M = polytope_model(params, factorization, options.get("polytope"))
+    digest = hashlib.sha256(json.dumps({"design": design, "fa_update": fa_update,
+                                        "options": {k: options[k] for k in sorted(options)}},
+                                       sort_keys=True, default=repr).encode())
+    for f in dataclasses.fields(M):
+        value = getattr(M, f.name)
+        leaves = dataclasses.astuple(value) if dataclasses.is_dataclass(value) else (value,)
+        for leaf in leaves:
+            digest.update(f.name.encode())
+            digest.update(np.ascontiguousarray(leaf).tobytes() if isinstance(
+                leaf, np.ndarray) else repr(leaf).encode())
+    return digest.hexdigest()
+
+
+def _designed(params, factorization, design, fa_update, options):
+    """``design_gains``, once per model content in this process."""
+    from synthesis import design_gains
+
+    key = model_key(params, factorization, design, fa_update, options)
+    if key not in _DESIGNS:
+        _DESIGNS[key] = design_gains(params, factorization, design=design, fa_update=fa_update,
+                                     **options)
+    return _DESIGNS[key]

@@ -127,6 +127,26 @@ LOOPS = ("paper", "robust")
 ROBUST_THRESHOLDS = (2.83, 1.07)
 #: Friction premise box of the robust design, ``mu_m in [mu_L, ROBUST_MU_U]``.
 ROBUST_MU_U = 1.3
+#: Mass box (kg) of the robust design: one gain set and one Lyapunov matrix per LMI certified
+#: for every aircraft mass of the robustness study (``design_gains(..., polytope=...)``).
+ROBUST_POLYTOPE = {"m": (4500.0, 6500.0)}
+def robust_polytope(mass: float) -> dict:
+    """``ROBUST_POLYTOPE`` widened to hold ``mass`` (the same gains for every study mass)."""
+    low, high = ROBUST_POLYTOPE["m"]
+    return {"m": (min(low, mass), max(high, mass))}
+
+
+def robust_gains(preset: str = "dry", factorization: str = "paper"):
+    """The robust design's gains for a reported preset (synthesised once, then cached):
+    Theorem 3 over the friction box ``[mu_L, ROBUST_MU_U]`` and the mass box
+    ``ROBUST_POLYTOPE``, as the robustness study designs them."""
+    from eabs_jax.params import make_params
+    from studies.gains_cache import cached_design
+
+    return cached_design(make_params(preset, mu_U=ROBUST_MU_U), factorization, "theorem3",
+                         polytope=dict(ROBUST_POLYTOPE))[0]
+
+
 #: Evaluation start (s) of the robust loop: the curve scale learns at the full rate before it.
 ROBUST_EVAL_START = 2.0
 

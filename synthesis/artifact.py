@@ -54,7 +54,9 @@ def save_gains(path, result, params, extra: dict | None = None) -> dict:
                        if k not in ("runway", "nominal")},
             "runway": [float(np.asarray(c)) for c in params.runway],
             "nominal": [float(np.asarray(c)) for c in params.nominal],
-            "parts": parts, "times_s": dict(result.times), "versions": _versions()}
+            "parts": parts, "times_s": dict(result.times), "versions": _versions(),
+            "polytope": {k: [float(lo), float(hi)] for k, (lo, hi) in
+                         getattr(result, "polytope", {}).items()}}
     meta.update(extra or {})
     meta["content_hash"] = _digest(arrays, meta)
     path = Path(path)

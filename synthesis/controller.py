@@ -58,15 +58,17 @@ def design_controller(M: ScaledModel, region: Region | None = None, decay: float
     Y_r = cp.Variable((n_r, n_r), symmetric=True)
     Y = bmat([[cp.reshape(y_v, (1, 1), order="C"), np.zeros((1, n_r))],
               [np.zeros((n_r, 1)), Y_r]])
-    Kb_r = [cp.Variable((n_u, n_r)) for _ in range(M.n_rules)]
+    Kb_r = [cp.Variable((n_u, n_r)) for _ in range(M.n_gains)]
     mu = cp.Variable(nonneg=True)
     cons = [y_v >= 1.0, Y_r >> np.eye(n_r)]
-    for q, K_r in enumerate(Kb_r):
+    for K_r in Kb_r:
+        cons.append(sym(bmat([[mu * np.eye(n_u), K_r], [K_r.T, Y_r]])) >> 0)
+    for q in range(M.n_rules):
+        K_r = Kb_r[M.rule_of(q)]
         Kb = cp.hstack([np.zeros((n_u, 1)), K_r])
         XY = M.A[q] @ Y + M.B @ Kb
         cons.append(sym(he(XY)) << -delta * np.eye(n))
         cons += dual_region(Y, XY, region, delta, decay_index=r_idx)
-        cons.append(sym(bmat([[mu * np.eye(n_u), K_r], [K_r.T, Y_r]])) >> 0)
     problem = cp.Problem(cp.Minimize(mu), cons)
     info = solve(problem, NAME)
     Yv = np.asarray(Y.value)
@@ -77,11 +79,12 @@ def design_controller(M: ScaledModel, region: Region | None = None, decay: float
 
 def certify_controller(M: ScaledModel, K_s, Y, region: Region, info: SolveInfo, gain_bound,
                        margin: float) -> ControllerResult:
-    """Independent numpy check: Y > 0, ``He((A_q + B K_q) Y) <= -margin``, Hurwitz, region."""
+    """Independent numpy check: Y > 0, ``He((A_q + B K_q) Y) <= -margin``, Hurwitz, region,
+    at every vertex of ``M`` (of a polytope model: every corner's, each with its rule's gain)."""
     spectra, worst = [], -np.inf
     ok = bool(np.min(np.linalg.eigvalsh(Y)) > 0)
     for q in range(M.n_rules):
-        X = M.A[q] + M.B @ K_s[q]
+        X = M.A[q] + M.B @ K_s[M.rule_of(q)]
         lam = np.linalg.eigvals(X)
         spectra.append(lam)
         worst = max(worst, float(np.max(np.linalg.eigvalsh(he(X @ Y)))))

@@ -21,7 +21,7 @@ from synthesis.controller import design_controller
 from synthesis.errors import SynthesisError
 from synthesis.region import (OBSERVER_DECAY, Region, default_controller_region, joint_region,
                               observer_region)
-from synthesis.scaling import scaled_model
+from synthesis.scaling import polytope_model
 from synthesis.theorem1 import solve_theorem1
 from synthesis.theorem2 import solve_theorem2
 from synthesis.theorem3 import solve_theorem3
@@ -62,16 +62,21 @@ class DesignResult:
     fa_update: str
     parts: dict = field(default_factory=dict)   # name -> theorem result
     times: dict = field(default_factory=dict)   # name -> wall time of build + solve + check (s)
+    polytope: dict = field(default_factory=dict)  # field -> (low, high) the gains hold over
 
 
 def design_gains(params, factorization: str = "paper", design: str = "theorem3",
                  fa_update: str = "paper", controller_decay: float = CONTROLLER_DECAY,
                  observer_decay: float | None = OBSERVER_DECAY, eps: float | None = None,
-                 observer_radius: float | None = None, **options) -> DesignResult:
+                 observer_radius: float | None = None, polytope: dict | None = None,
+                 **options) -> DesignResult:
     """Synthesise and certify a complete ``GainSet`` (raises ``SynthesisError`` if impossible).
 
     ``eps`` fixes eps_1 / eps_2 of Theorems 1-2 (default: minimised); ``observer_radius``
     overrides the observer disk; ``options`` go to Theorem 4 (e.g. ``grid``).
+    ``polytope`` (``{"m": (low, high), "c_b": (low, high)}``, Theorems 2-3): one gain set and
+    one Lyapunov matrix per LMI for every corner of that box
+    (:func:`synthesis.scaling.polytope_model`), so every certificate holds on the whole box.
     """
     check_factorization(factorization)
     if design not in DESIGNS:
@@ -79,7 +84,9 @@ def design_gains(params, factorization: str = "paper", design: str = "theorem3",
     if fa_update not in FA_UPDATES:
         raise ValueError(f"unknown fa_update {fa_update!r}; choose one of {sorted(FA_UPDATES)}")
     rho = FA_UPDATES[fa_update]
-    M = scaled_model(params, factorization)
+    if polytope and design == "theorem4":
+        raise ValueError("polytope: supported for the theorem2 and theorem3 designs only")
+    M = polytope_model(params, factorization, polytope)
     parts, times = {}, {}
 
     def timed(name, fn, *args, **kwargs):
@@ -119,7 +126,8 @@ def design_gains(params, factorization: str = "paper", design: str = "theorem3",
         W2, V2 = obs2.W, obs2.V
     gains = GainSet(jnp.asarray(M.S_si), jnp.asarray(M.Q_si), jnp.asarray(obs1.W),
                     jnp.asarray(W2), jnp.asarray(V2), jnp.asarray(K), float(rho))
-    return DesignResult(gains, factorization, design, fa_update, parts, times)
+    return DesignResult(gains, factorization, design, fa_update, parts, times,
+                        dict(polytope or {}))
 
 
 __all__ = ["DESIGNS", "DesignResult", "FA_UPDATES", "SynthesisError", "design_gains"]

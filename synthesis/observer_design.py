@@ -53,10 +53,13 @@ def feedthrough_floor(systems) -> float:
 def design_brl(theorem: str, systems: list[ErrorSystem], eps: float | None, region: Region,
                n_top: int = 0, delta: float = 1e-6, p_min: float = 1e-3,
                eps_max: float | None = None, project_fixed: bool | None = None,
-               eps_floor_factor: float = 10.0, fallback: bool = True) -> BRLDesign:
+               eps_floor_factor: float = 10.0, fallback: bool = True,
+               n_gains: int | None = None) -> BRLDesign:
     """Solve the reduced LMIs of ``systems`` (one per vertex) for ``P`` and ``Gbar_q``.
 
     ``eps=None`` minimises eps, bounded below by ``eps_floor_factor * max_q ||Dz||^2``.
+    ``n_gains``: vertex ``i`` uses gain ``i % n_gains`` (a polytope of corner models, one gain
+    per rule); default one gain per vertex.
     """
     floor = feedthrough_floor(systems)
     if eps is not None and eps <= floor:
@@ -82,12 +85,14 @@ def design_brl(theorem: str, systems: list[ErrorSystem], eps: float | None, regi
     P_obs = cp.Variable((n_obs, n_obs), symmetric=True)
     P_top = cp.Variable((n_top, n_top), symmetric=True) if n_top else None
     P = blkdiag(P_top, P_obs) if n_top else P_obs
-    Gb = [cp.Variable((n_obs, n_y)) for _ in systems]
+    n_gains = n_gains or len(systems)
+    Gb = [cp.Variable((n_obs, n_y)) for _ in range(n_gains)]
     e = cp.Variable(nonneg=True) if eps is None else eps
     cons = [P_obs >> p_min * np.eye(n_obs)]
     if n_top:
         cons.append(P_top >> p_min * np.eye(n_top))
-    for s, G in zip(systems, Gb):
+    for i, s in enumerate(systems):
+        G = Gb[i % n_gains]
         Gfull = cp.vstack([zeros(n_top, n_y), G]) if n_top else G
         L = brl_reduced(P, Gfull, s, e)
         cons.append(L << -delta * np.eye(L.shape[0]))
@@ -132,12 +137,14 @@ def certify_brl(theorem, systems, Gammas, P, eps, region, fixed_modes, margin, n
                 P_blocks=None, R=None) -> Certificate:
     """Unreduced LMI, Hurwitz / region, H-infinity sweep at every vertex (Theorems 1-3).
 
+    Vertex ``q`` uses gain ``q % len(Gammas)`` (a polytope model: one gain per rule).
     With ``R`` (fixed modes projected out) the LMI is checked on the observable part
     ``project(s, R)`` with gains ``R' Gamma``, while spectra and H-infinity peaks use the full
     error system.
     """
     reports = []
-    for q, (s, G) in enumerate(zip(systems, Gammas)):
+    for q, s in enumerate(systems):
+        G = Gammas[q % len(Gammas)]
         Gfull = np.vstack([np.zeros((n_top, G.shape[1])), G]) if n_top else G
         if R is not None:
             L = brl_unreduced(P, R.T @ Gfull, project(s, R), eps)

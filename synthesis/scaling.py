@@ -10,6 +10,7 @@ scaled signals.  Gains are handed back in SI by :func:`unscale_gains`.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,10 +60,23 @@ class ScaledModel:
     factorization: str
     S_si: np.ndarray
     Q_si: np.ndarray
+    #: Gain rules: vertex ``i`` of ``A`` uses gain ``i % gain_rules`` (0: one gain per vertex).
+    #: A polytope model (:func:`polytope_model`) stacks the 8 rule vertices of every corner.
+    gain_rules: int = 0
 
     @property
     def n_rules(self) -> int:
+        """Number of LMI vertices (rows of ``A``)."""
         return self.A.shape[0]
+
+    @property
+    def n_gains(self) -> int:
+        """Number of distinct gain rules (8, also for a polytope model)."""
+        return self.gain_rules or self.A.shape[0]
+
+    def rule_of(self, vertex: int) -> int:
+        """The gain rule vertex ``vertex`` uses."""
+        return vertex % self.n_gains
 
     @property
     def Abar(self) -> np.ndarray:
@@ -145,3 +159,71 @@ def unscale_controller(sc: Scaling, K_s):
 
 def scale_controller(sc: Scaling, K):
     return np.einsum("qij,jk->qik", np.asarray(K), np.linalg.inv(sc.Tx))
+
+
+#: Parameters a design polytope may span, with the functions of each that the state matrices
+#: of eq. (11) are affine in: the mass as the wheel load (``n1 N1``, row 2: ``m``) and as the
+#: aircraft's inertia (row 1: ``1/m``), the brake stiffness in ``A34`` (``c_b``).
+POLYTOPE_FEATURES = {"m": (lambda m: m, lambda m: 1.0 / m), "c_b": (lambda c: c,)}
+POLYTOPE_FIELDS = tuple(POLYTOPE_FEATURES)
+
+
+def _check_ranges(ranges: dict) -> dict:
+    for name, (low, high) in ranges.items():
+        if name not in POLYTOPE_FEATURES:
+            raise ValueError(f"polytope: unknown field {name!r}; choose from {POLYTOPE_FIELDS}")
+        if not 0 < float(low) <= float(high):
+            raise ValueError(f"polytope: {name} range must satisfy 0 < low <= high, got "
+                             f"({low}, {high})")
+    return {k: (float(lo), float(hi)) for k, (lo, hi) in ranges.items()}
+
+
+def _features(values: dict, ranges: dict) -> np.ndarray:
+    return np.array([1.0] + [f(values[k]) for k in ranges for f in POLYTOPE_FEATURES[k]])
+
+
+def polytope_vertices(params, factorization: str, ranges: dict, **kwargs) -> np.ndarray:
+    """Scaled vertex matrices ``(8 x 2^K, n, n)`` at every corner of the feature box.
+
+    ``A_q = A0_q + sum_j phi_j X_jq`` with the features ``phi`` of :data:`POLYTOPE_FEATURES`
+    (``m``, ``1/m``, ``c_b``: ``K`` of them): the coefficients are fitted from ``1 + 3F``
+    models (``F`` fields at low, middle and high), the fit is checked on a model it never saw
+    (``ValueError`` unless exact to rounding), and the corners are the products of every
+    feature's extremes over its range.  The curve ``(m, 1/m)`` lies inside its rectangle, so
+    the convex hull of the corners holds every model of the box.
+    """
+    ranges = _check_ranges(ranges)
+    nominal = {k: float(getattr(params, k)) for k in ranges}
+    points = [dict(nominal)]
+    for k, (lo, hi) in ranges.items():
+        points += [{**nominal, k: v} for v in (lo, 0.5 * (lo + hi), hi)]
+    A_at = lambda v: scaled_model(params._replace(**v), factorization, **kwargs).A
+    shape = A_at(points[0]).shape
+    Phi = np.stack([_features(v, ranges) for v in points])
+    Y = np.stack([A_at(v).ravel() for v in points])
+    coef = np.linalg.lstsq(Phi, Y, rcond=None)[0]
+    probe = {k: lo + 0.37 * (hi - lo) for k, (lo, hi) in ranges.items()}
+    error = np.max(np.abs(_features(probe, ranges) @ coef - A_at(probe).ravel()))
+    if error > 1e-9 * max(1.0, np.max(np.abs(Y))):
+        raise ValueError(f"polytope: the state matrices are not affine in the features of "
+                         f"{tuple(ranges)} (fit error {error:.3g})")
+    bounds = [(f(lo), f(hi)) for k, (lo, hi) in ranges.items() for f in POLYTOPE_FEATURES[k]]
+    corners = np.array(np.meshgrid(*bounds, indexing="ij")).reshape(len(bounds), -1).T
+    return np.concatenate([(np.r_[1.0, c] @ coef).reshape(shape) for c in corners])
+
+
+def polytope_model(params, factorization: str = "paper", ranges: dict | None = None,
+                   **kwargs) -> ScaledModel:
+    """One ``ScaledModel`` whose vertices are the 8 rule vertices of every corner of the
+    feature box of ``ranges = {field: (low, high)}`` (:func:`polytope_vertices`).
+
+    LMIs that hold at every such vertex with one P and one gain per rule (``gain_rules = 8``)
+    hold for every mass and brake stiffness in the box: each LMI is affine in ``A_q``, and
+    ``A_q`` is affine in the features.  Scaling and the constant matrices are the nominal
+    model's (they do not depend on ``m`` or ``c_b``).
+    """
+    nominal = scaled_model(params, factorization, **kwargs)
+    if not ranges:
+        return nominal
+    A = polytope_vertices(params, factorization, ranges, **kwargs)
+    return dataclasses.replace(nominal, A=A, gain_rules=nominal.n_rules)

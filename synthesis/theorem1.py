@@ -34,7 +34,8 @@ def solve_theorem1(M: ScaledModel, eps: float | None = None, region: Region | No
     systems = [thm1_system(M, q) for q in range(M.n_rules)]
     region = (observer_region_for(M, [s.A0 for s in systems]) if region is None
               else region)
-    d = design_brl(NAME, systems, eps, region, delta=delta, p_min=p_min, fallback=fallback)
+    d = design_brl(NAME, systems, eps, region, delta=delta, p_min=p_min, fallback=fallback,
+                   n_gains=M.n_gains)
     W = unscale_observer(M.scaling, d.Gamma)
     cert = certify_theorem1(M, W, d.P, d.eps, region, margin, d.R)
     if check:

@@ -29,7 +29,8 @@ def solve_theorem2(M: ScaledModel, rho: float = 1.0, eps: float | None = None,
     systems = [thm2_system(M, q, rho) for q in range(M.n_rules)]
     region = (observer_region_for(M, [s.A0 for s in systems]) if region is None
               else region)
-    d = design_brl(NAME, systems, eps, region, delta=delta, p_min=p_min, fallback=fallback)
+    d = design_brl(NAME, systems, eps, region, delta=delta, p_min=p_min, fallback=fallback,
+                   n_gains=M.n_gains)
     W_s, V_s = split_gamma(d.Gamma, M.S.shape[0])
     W, V = unscale_observer(M.scaling, W_s, V_s)
     cert = certify_theorem2(M, W, V, d.P, d.eps, region, rho, margin, d.R)

@@ -46,7 +46,7 @@ def speed_reduced(sys: ErrorSystem, n_x: int) -> ErrorSystem:
 def thm3_systems(M: ScaledModel, K_si, rho: float):
     K_s = scale_controller(M.scaling, K_si)
     n_x = M.A.shape[1]
-    return [speed_reduced(thm3_system(M, q, K_s[q], rho, TRACKED), n_x)
+    return [speed_reduced(thm3_system(M, q, K_s[M.rule_of(q)], rho, TRACKED), n_x)
             for q in range(M.n_rules)]
 
 
@@ -95,7 +95,7 @@ def solve_theorem3(M: ScaledModel, K_si, rho: float = 1.0, eps: float | None = N
 def _solve_at(M, systems, n_top, eps, region, delta, p_min, margin,
               fallback: bool = True) -> ObserverResult:
     d = design_brl(NAME, systems, eps, region, n_top=n_top, delta=delta, p_min=p_min,
-                   fallback=fallback)
+                   fallback=fallback, n_gains=M.n_gains)
     W_s, V_s = split_gamma(d.Gamma, M.S.shape[0])
     W, V = unscale_observer(M.scaling, W_s, V_s)
     P_blocks = [d.P[:n_top, :n_top], d.P[n_top:, n_top:]]

@@ -69,10 +69,11 @@ def test_guard_keeps_the_wheel_rolling_where_the_unguarded_loop_locks(wide_gains
 
 @pytest.fixture(scope="module")
 def wide_gains():
-    """Theorem 3 gains over the widened friction box mu_m in [mu_L, 1.3] (robust design)."""
-    from synthesis import design_gains
+    """The robust design's gains (reported dry): Theorem 3 over the widened friction box
+    mu_m in [mu_L, 1.3] and the study's mass box."""
+    from studies.landing import robust_gains
 
-    return design_gains(make_params(mu_U=1.3), "paper", design="theorem3").gains
+    return robust_gains("dry")
 
 
 def test_curve_scale_learns_the_runway_and_stops_learning_on_a_sensor_fault(wide_gains):
@@ -195,7 +196,9 @@ def test_robust_loop_tracks_a_30_percent_friction_step_without_a_sensor_alarm(wi
     from eabs_jax.closed_loop import ROBUST_LOOP
 
     params = make_params(mu_U=1.3)
-    thresholds = (2.83, 1.07)   # docs/results/robust/README.md, robust design
+    from studies.landing import ROBUST_THRESHOLDS
+
+    thresholds = ROBUST_THRESHOLDS   # docs/results/robust/README.md, robust design
     scenario = make_scenario(target=0.8 * float(peak_slip(params.nominal)),
                              friction_step_time=4.0, friction_step_scale=step)
     run = simulate(params, wide_gains, scenario, jax.random.PRNGKey(3),
@@ -230,7 +233,7 @@ def test_friction_estimate_at_the_operating_slip_within_half_a_second(preset):
     from eabs_jax.batch.sampling import peak_slip
     from eabs_jax.closed_loop import ROBUST_LOOP
     from eabs_jax.tyre import magic_formula
-    from studies.gains_cache import cached_design
+    from studies.landing import ROBUST_THRESHOLDS, robust_gains
 
     reported = "dry" if preset == "burckhardt_dry" else preset
     params = make_params(preset, nominal=reported, mu_U=1.3)
@@ -238,10 +241,11 @@ def test_friction_estimate_at_the_operating_slip_within_half_a_second(preset):
     params = params._replace(runway=curve._replace(D=0.8 * curve.D, c1=0.8 * curve.c1,
                                                    c3=0.8 * curve.c3))
     config = LoopConfig(record_every=5, **ROBUST_LOOP)
-    gains_reported = cached_design(make_params(reported, mu_U=1.3), "paper")[0]
+    gains_reported = robust_gains(reported)
     run = simulate(params, gains_reported,
                    make_scenario(target=0.8 * float(peak_slip(params.nominal))),
-                   jax.random.PRNGKey(0), default_evaluation(thresholds=(2.83, 1.07), start=2.0),
+                   jax.random.PRNGKey(0),
+                   default_evaluation(thresholds=ROBUST_THRESHOLDS, start=2.0),
                    dt=1e-3, t_final=1.5, config=config)
     t, x = np.asarray(run.trace.t), np.asarray(run.trace.x)
     slip = np.asarray(wheel_slip(x[:, 0], x[:, 1], params.R))

@@ -98,12 +98,12 @@ def test_search_moves_the_slip_towards_the_true_peak_in_the_closed_loop():
     phase allows and recovers most of the efficiency the fixed target loses."""
     from eabs_jax.closed_loop import ROBUST_LOOP, default_evaluation, make_scenario, simulate
     from eabs_jax.tyre import MagicFormula
-    from studies.gains_cache import cached_design
+    from studies.landing import ROBUST_THRESHOLDS, robust_gains
 
-    gains = cached_design(make_params("wet", mu_U=1.3), "paper")[0]
+    gains = robust_gains("wet")
     wet = RUNWAY_PRESETS["wet"]
     scenario = make_scenario(target=0.8 * float(peak_slip(wet)))
-    evaluation = default_evaluation(thresholds=(2.83, 1.07), start=2.0)
+    evaluation = default_evaluation(thresholds=ROBUST_THRESHOLDS, start=2.0)
 
     def run(curve, search):
         config = LoopConfig(**ROBUST_LOOP)._replace(slip_search=search,

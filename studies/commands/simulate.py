@@ -252,12 +252,17 @@ def landing_gains(args, p, nominal, options):
         source = str(args.gains)
     else:
         from studies.gains_cache import cached_design
-        from studies.landing import ROBUST_MU_U
+        from studies.landing import ROBUST_MU_U, robust_polytope
 
         wide = {"mu_U": ROBUST_MU_U} if options.loop == "robust" else {}
-        design_point = make_params(nominal, m=float(p.m), **wide)
+        if options.loop == "robust" and options.design != "theorem4":
+            # the study's gains: one set certified over its mass box (and this mass)
+            design_point = make_params(nominal, **wide)
+            extra = {"polytope": robust_polytope(float(p.m))}
+        else:
+            design_point, extra = make_params(nominal, m=float(p.m), **wide), {}
         gains, _meta, source = cached_design(design_point, options.factorization,
-                                             options.design, options.fa_update)
+                                             options.design, options.fa_update, **extra)
     check_gains(gains, ts_model(p, options.factorization))
     return gains, source
 

@@ -74,6 +74,7 @@ class GainsSpec:
     files: tuple[tuple[str, str], ...] = ()    # ((preset, path), ...)
     design: str | None = None
     fa_update: str = "paper"
+    polytope: tuple = ()   # ((field, (low, high)), ...): the box the designed gains hold over
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,6 +177,7 @@ def parse_study(raw: dict, base_dir=Path("."), n: int | None = None) -> Study:
                   overrides, space, _thresholds(raw.get("thresholds", {}), base_dir), raw)
     for preset in study.reported_presets:
         study.base_params(preset)  # validates the overrides against each reported preset
+    check_polytope_covers(study)
     return study
 
 
@@ -330,16 +332,21 @@ def _gains(table, base_dir) -> GainsSpec:
     if table is None:
         raise ValueError("[gains] is required: file = 'gains.npz', files = {dry = ..}, or "
                          "design = 'theorem3'")
-    check_keys(table, ("file", "files", "design", "fa_update"), "[gains]")
+    check_keys(table, ("file", "files", "design", "fa_update", "polytope"), "[gains]")
     given = [k for k in ("file", "files", "design") if k in table]
     if len(given) != 1:
         raise ValueError(f"[gains]: give exactly one of file, files, design (got {given})")
+    if "polytope" in table and "design" not in table:
+        raise ValueError("[gains].polytope needs design = 'theorem3' (or 'theorem2'): a "
+                         "gains file carries the box it was designed over")
     if "design" in table:
         for key in ("design", "fa_update"):
             if key in table and not isinstance(table[key], str):
                 raise ValueError(f"[gains].{key} must be a string, got {table[key]!r}")
+        polytope = _polytope(table.get("polytope"), str(table["design"]))
         return GainsSpec(design=str(table["design"]), fa_update=str(table.get("fa_update",
-                                                                               "paper")))
+                                                                               "paper")),
+                         polytope=polytope)
     if "file" in table:
         path_value(table["file"], "[gains].file")
     files = table.get("files") or {p: table["file"] for p in PRESET_NAMES}
@@ -350,6 +357,41 @@ def _gains(table, base_dir) -> GainsSpec:
         path_value(value, f"[gains].files.{preset}")
     resolve = lambda p: str((Path(base_dir) / p).resolve()) if not Path(p).is_absolute() else p
     return GainsSpec(files=tuple(sorted((k, resolve(v)) for k, v in files.items())))
+
+
+def _polytope(table, design: str) -> tuple:
+    """``[gains].polytope = { m = [low, high], c_b = [low, high] }`` (kg, N/m)."""
+    if table is None:
+        return ()
+    from synthesis.scaling import POLYTOPE_FIELDS
+
+    if not isinstance(table, dict):
+        raise ValueError("[gains].polytope must be a table { m = [low, high], c_b = [low, high] }")
+    check_keys(table, POLYTOPE_FIELDS, "[gains].polytope")
+    if design not in ("theorem2", "theorem3"):
+        raise ValueError(f"[gains].polytope: supported for design = 'theorem2' or 'theorem3', "
+                         f"not {design!r}")
+    out = []
+    for name in POLYTOPE_FIELDS:
+        if name not in table:
+            continue
+        where = f"[gains].polytope.{name}"
+        pair = table[name]
+        if not (isinstance(pair, list) and len(pair) == 2):
+            raise ValueError(f"{where} must be [low, high], got {pair!r}")
+        low, high = (number(v, where, 0.0, 1e12, low_open=True) for v in pair)
+        if low > high:
+            raise ValueError(f"{where}: low {low:g} is above high {high:g}")
+        out.append((name, (low, high)))
+    return tuple(out)
+
+
+def check_polytope_covers(study) -> None:
+    """The sampled mass must lie in the box the designed gains are certified over."""
+    box = dict(study.gains.polytope)
+    if "m" in box:
+        require_within(study.space.mass, f"[sample].mass (inside [gains].polytope.m = "
+                       f"[{box['m'][0]:g}, {box['m'][1]:g}])", *box["m"])
 
 
 def _thresholds(table, base_dir) -> ThresholdSpec:

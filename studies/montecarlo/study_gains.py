@@ -43,11 +43,13 @@ def load_gains_file(path, params, factorization, field: str = "[gains]"):
     return gains
 
 
-def design(params, factorization, theorem, fa_update):
-    """Synthesised (or cached, ``studies.gains_cache``) gains of one preset."""
+def design(params, factorization, theorem, fa_update, polytope=()):
+    """Synthesised (or cached, ``studies.gains_cache``) gains of one preset, certified over
+    the ``polytope`` box (``((field, (low, high)), ...)``) when one is given."""
     from studies.gains_cache import cached_design
 
-    return cached_design(params, factorization, theorem, fa_update)[0]
+    options = {"polytope": dict(polytope)} if polytope else {}
+    return cached_design(params, factorization, theorem, fa_update, **options)[0]
 
 
 def study_gains(study) -> StudyGains:
@@ -58,8 +60,10 @@ def study_gains(study) -> StudyGains:
     for preset in study.reported_presets:
         params = study.base_params(preset)
         if study.gains.design is not None:
-            gains = design(params, fact, study.gains.design, study.gains.fa_update)
-            sources[preset] = f"design:{study.gains.design}:{study.gains.fa_update}"
+            gains = design(params, fact, study.gains.design, study.gains.fa_update,
+                           study.gains.polytope)
+            sources[preset] = f"design:{study.gains.design}:{study.gains.fa_update}" + "".join(
+                f":{name}={low:g}-{high:g}" for name, (low, high) in study.gains.polytope)
         else:
             if preset not in files:
                 raise ValueError(f"[gains].files has no entry for reported preset {preset!r}")

@@ -199,4 +199,24 @@ MUTATIONS = [
                  "triggered = triggered | ((state.fallback > 1.0)")],
          tests=["tests/test_robust_options.py::test_deceleration_guard_keeps_the_wheels_of_the_"
                 "studys_lock_ups_rolling"]),
+    dict(name="design polytope without the load/inertia cross corners",
+         defect="the mass enters A through m and 1/m; a polytope of the physical corners alone "
+                "does not hold the masses between them",
+         edits=[("synthesis/scaling.py",
+                 "corners = np.array(np.meshgrid(*bounds, indexing=\"ij\")).reshape(len(bounds), -1).T",
+                 "corners = np.array(np.meshgrid(*bounds, indexing=\"ij\")).reshape(len(bounds), -1).T[::3]")],
+         tests=["tests/test_polytope.py::test_state_matrices_are_affine_in_mass_inverse_mass_"
+                "and_brake_stiffness"]),
+    dict(name="observer LMIs posed on the polytope's first corner only",
+         defect="the observer gains and P are designed for one mass and used for all",
+         edits=[("synthesis/observer_design.py", "    for i, s in enumerate(systems):\n        G = Gb[i % n_gains]",
+                 "    for i, s in enumerate(systems[:n_gains]):\n        G = Gb[i % n_gains]")],
+         tests=["tests/test_polytope.py::test_polytope_design_holds_at_every_mass_of_its_box_"
+                "where_the_nominal_design_does_not"]),
+    dict(name="controller designed on the nominal corner only",
+         defect="the controller LMI is posed on the first corner's vertices",
+         edits=[("synthesis/controller.py", "    for q in range(M.n_rules):\n        K_r = Kb_r[M.rule_of(q)]",
+                 "    for q in range(M.n_gains):\n        K_r = Kb_r[M.rule_of(q)]")],
+         tests=["tests/test_polytope.py::test_polytope_design_holds_at_every_mass_of_its_box_"
+                "where_the_nominal_design_does_not"]),
 ]
