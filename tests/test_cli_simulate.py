@@ -71,17 +71,20 @@ def test_robust_loop_simulate_on_a_friction_step(tmp_path, capsys):
 
 
 def test_robust_loop_constants_are_the_committed_robust_study():
-    """``--loop robust``: the thresholds, friction box and evaluation start of
-    docs/results/robust/robust.toml and its summary."""
+    """``--loop robust``: the thresholds, friction box, mass polytope and evaluation start of
+    studies/examples/robust.toml and its summary; every robust study file designs its gains
+    over the same polytope."""
     from pathlib import Path
 
-    from studies.landing import ROBUST_EVAL_START, ROBUST_MU_U
+    from studies.landing import ROBUST_EVAL_START, ROBUST_MU_U, ROBUST_POLYTOPE
     from studies.montecarlo.study import load_study
 
     robust = Path(__file__).resolve().parents[1] / "docs/results/robust"
     np.testing.assert_allclose(ROBUST_THRESHOLDS,
                                json.loads((robust / "robust.summary.json").read_text())["thresholds"],
                                rtol=3e-3)
-    study = load_study(robust / "robust.toml")
+    study = load_study(robust.parents[2] / "studies/examples/robust.toml")
     assert study.eval_start == ROBUST_EVAL_START
     assert study.base_params("dry").mu_U == ROBUST_MU_U
+    for name in ("robust", "robust_no_ftc", "robust_misreport_dry", "robust_misreport_wet"):
+        assert dict(load_study(robust / f"{name}.toml").gains.polytope) == ROBUST_POLYTOPE, name

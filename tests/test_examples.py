@@ -27,6 +27,10 @@ SMALL = {
     # falsification is exercised by tests/test_verify.py; here its budget is set to nothing
     "requirements.toml": [(r'(?m)^falsify = \["R4", "R5"\]', "falsify = []"),
                           (r"(?m)^counterexamples = 2", "counterexamples = 1")],
+    "robust.toml": [(r"(?m)^calibration_runs = 100", "calibration_runs = 2"),
+                    (r"(?m)^lane_width = 16", "lane_width = 2")],
+    "robust_paper.toml": [(r"(?m)^calibration_runs = 100", "calibration_runs = 2"),
+                          (r"(?m)^lane_width = 16", "lane_width = 2")],
     "tune.toml": [(r"(?m)^n_train = 32", "n_train = 4"), (r"(?m)^n_test = 64", "n_test = 4"),
                   (r"(?m)^t_final = 3\.0", "t_final = 2.0"),
                   (r"(?m)^iterations = 30", "iterations = 2"),
@@ -107,6 +111,28 @@ def test_montecarlo_example_runs_and_writes_report(workdir, monkeypatch, capsys)
     assert all(str(value) in text for value in meta["fingerprint"].values())
     assert "Clopper-Pearson" in text
     assert len(page.images) == len(summary["plots"])
+
+
+def test_robustness_study_examples_fly_the_same_samples(workdir, monkeypatch, capsys):
+    """The committed robustness study's two designs (two landings each): the same sampled
+    landings, the robust design's gains from the polytope synthesis (source names the mass
+    box), the paper design's from the plain one."""
+    import pyarrow.parquet as pq
+
+    monkeypatch.chdir(workdir)
+    tables = {}
+    for name in ("robust", "robust_paper"):
+        assert main(["montecarlo", "--config", f"{name}.toml", "--out", name, "--n", "2"]) == 0
+        assert json.loads((workdir / name / "summary.json").read_text())["n_runs"] == 2
+        tables[name] = pq.read_table(workdir / name / "runs.parquet").to_pandas()
+    capsys.readouterr()
+    sampled = ["mass", "v0", "runway", "runway_B", "runway_D", "sensor_kind", "sensor_magnitude",
+               "actuator_kind", "actuator_onset"]
+    assert tables["robust"][sampled].equals(tables["robust_paper"][sampled])
+    sources = {name: json.loads((workdir / name / "meta.json").read_text())["gains"]["sources"]
+               for name in tables}
+    assert all(s.endswith(":m=4500-6500") for s in sources["robust"].values())
+    assert not any(":m=" in s for s in sources["robust_paper"].values())
 
 
 def test_verify_example_runs_with_progress_and_report(workdir, monkeypatch, capsys):

@@ -102,7 +102,7 @@ def test_momentum_wheel_speed_and_residual_ignore_the_runway_and_see_only_sensor
     and a 6 rad/s wheel-speed bias does not move it; the momentum residual J1 stays at the
     noise level without a fault (the paper design's fault-free J1 on such runways reaches
     tens to hundreds) and crosses 2.5 with the bias, while J2 stays quiet.  The loop is the
-    robust design of ``docs/results/robust/robust.toml``: after the J1 alarm the controller
+    robust design of ``studies/examples/robust.toml``: after the J1 alarm the controller
     reads the momentum wheel speed and lambda* moves to ``fallback_target_scale`` x lambda*
     over ``FALLBACK_RAMP`` (1 s)."""
     from eabs_jax.faults import make_fault
@@ -177,7 +177,7 @@ def test_robust_loop_constant_is_the_committed_robust_study_loop():
     from studies.montecarlo.study import load_study
 
     root = Path(__file__).resolve().parents[1]
-    for path in ("docs/results/robust/robust.toml", "studies/bench/gpu_study.toml"):
+    for path in ("studies/examples/robust.toml", "studies/bench/gpu_study.toml"):
         loop = load_study(root / path).loop
         expected = LoopConfig(**ROBUST_LOOP)._replace(window_capacity=loop.window_capacity)
         assert loop == expected, path
@@ -279,7 +279,7 @@ def test_deceleration_guard_keeps_the_wheels_of_the_studys_lock_ups_rolling(wide
     from studies.landing import ROBUST_EVAL_START, ROBUST_THRESHOLDS
     from studies.montecarlo.study import load_study
 
-    study = load_study(Path(__file__).resolve().parents[1] / "docs/results/robust/robust.toml")
+    study = load_study(Path(__file__).resolve().parents[1] / "studies/examples/robust.toml")
     evaluation = default_evaluation(study.window, ROBUST_THRESHOLDS, ROBUST_EVAL_START)
     for run in (9385, 8344, 9903):
         sample = sample_run(study.space, base_key(study.seed), run)
@@ -287,7 +287,41 @@ def test_deceleration_guard_keeps_the_wheels_of_the_studys_lock_ups_rolling(wide
         results = {decel: simulate(run_params(study.base_params("dry"), sample), wide_gains,
                                    run_scenario(sample, study.reference_bandwidth), sample.key,
                                    evaluation, dt=study.dt, t_final=study.t_final,
-                                   config=study.loop._replace(guard_deceleration=decel))
+                                   config=study.loop._replace(
+                                       guard_deceleration=decel,
+                                       sensor_suspect=ROBUST_LOOP["sensor_suspect"] if decel
+                                       else 0.0))
                    for decel in (0.0, ROBUST_LOOP["guard_deceleration"])}
         assert bool(results[0.0].metrics.lockup), run
         assert not bool(results[ROBUST_LOOP["guard_deceleration"]].metrics.lockup), run
+
+
+def test_suspect_sensor_release_keeps_a_stuck_sensors_hidden_wheel_rolling(wide_gains):
+    """Landing 6642 of the committed robustness study (Burckhardt's surface, the wheel-speed
+    sensor stuck at 5.92 s, no actuator fault) locked in a 10,000-landing run whose calibration
+    gave J1_th 3.17: the stuck reading hides the wheel running into lock 0.6 s later, just
+    before the alarm.  With the deceleration release also on the momentum wheel speed while J1
+    is above half its threshold (``sensor_suspect``) the wheel keeps rolling."""
+    from pathlib import Path
+
+    from eabs_jax.batch import base_key
+    from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
+    from eabs_jax.closed_loop import ROBUST_LOOP
+    from studies.landing import ROBUST_EVAL_START
+    from studies.montecarlo.study import load_study
+
+    study = load_study(Path(__file__).resolve().parents[1] / "studies/examples/robust.toml")
+    evaluation = default_evaluation(study.window, (3.173, 1.145), ROBUST_EVAL_START)
+    sample = sample_run(study.space, base_key(study.seed), 6642)
+    from eabs_jax.faults import FAULT_KINDS
+
+    assert int(sample.reported) == 0 and int(sample.sensor.kind) == FAULT_KINDS["stuck"]
+    locked = {}
+    for suspect in (0.0, ROBUST_LOOP["sensor_suspect"]):
+        result = simulate(run_params(study.base_params("dry"), sample), wide_gains,
+                          run_scenario(sample, study.reference_bandwidth), sample.key,
+                          evaluation, dt=study.dt, t_final=study.t_final,
+                          config=study.loop._replace(sensor_suspect=suspect))
+        assert bool(result.metrics.sensor_alarm)
+        locked[suspect] = bool(result.metrics.lockup)
+    assert locked == {0.0: True, ROBUST_LOOP["sensor_suspect"]: False}

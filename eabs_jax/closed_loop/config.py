@@ -21,7 +21,7 @@ FTC_SENSORS = ("observer", "momentum")
 CONTROLLERS = ("continuous", "digital")
 PRECISIONS = ("float64", "float32")
 #: The runway-robust loop's options (docs/method.md section 3a; the loop of the committed
-#: robustness study docs/results/robust/robust.toml): friction estimated on line (the curve
+#: robustness study studies/examples/robust.toml): friction estimated on line (the curve
 #: scale from a ground-speed-only estimate at 4.5 rad/s), momentum wheel speed for J1, the
 #: sensor correction and the guard (slip and wheel deceleration), guard release through the
 #: references, sensor fallback with a degraded target, the peak-slip search.
@@ -31,7 +31,7 @@ ROBUST_LOOP = dict(scheme="momentum", friction="estimated", scale_rate=10.0, gua
                    guard_slip="both", guard_release="reference", guard_deceleration=150.0,
                    brake_feedforward=True,
                    scale_friction="ground_speed", scale_bandwidth=4.5,
-                   sensor_fallback=True, fallback_target_scale=0.8,
+                   sensor_fallback=True, fallback_target_scale=0.8, sensor_suspect=0.5,
                    slip_search=True, slip_search_dither=0.1)
 
 
@@ -69,7 +69,11 @@ class LoopConfig(NamedTuple):
     ``sensor_fallback`` (after a J1 alarm the controller reads the momentum wheel speed alone,
     and lambda* moves to ``fallback_target_scale`` x lambda* over ``FALLBACK_RAMP`` seconds:
     a degraded mode further below the peak, since the momentum wheel speed's error grows in
-    slip units as the aircraft slows).
+    slip units as the aircraft slows).  In the degraded mode the deceleration release
+    (``guard_deceleration``) also reads the momentum wheel speed's deceleration, and with
+    ``sensor_suspect`` > 0 it does so already while J1 is above ``sensor_suspect`` x its
+    threshold (from the evaluation start): a stuck sensor can hide a wheel running into lock
+    before the alarm (0 = only after the alarm; in (0, 1)).
     ``guard_release``: ``"reverse"`` (``u = -i_max`` while released) or ``"reference"`` (the
     clamp-force and motor-speed references go to zero and re-apply through the reference
     filter); ``guard_hold`` (s) keeps the release that long after the condition clears.
@@ -125,6 +129,7 @@ class LoopConfig(NamedTuple):
     brake_feedforward: bool = False
     sensor_fallback: bool = False
     fallback_target_scale: float = 1.0
+    sensor_suspect: float = 0.0
     friction_bandwidth: float = FRICTION_BANDWIDTH
     scale_rate: float = SCALE_RATE
     scale_slip: str = "measured"
@@ -187,6 +192,13 @@ class LoopConfig(NamedTuple):
         if self.plant_substeps != 1 and self.controller != "digital":
             raise ValueError('plant_substeps sub-steps the plant of controller = "digital"; the '
                              'continuous loop integrates plant and observers together')
+        if not 0.0 <= self.sensor_suspect < 1.0:
+            raise ValueError(f"sensor_suspect must be in [0, 1), got {self.sensor_suspect!r}")
+        if self.sensor_suspect and not (self.sensor_fallback and self.guard
+                                        and self.guard_deceleration):
+            raise ValueError("sensor_suspect widens the degraded mode's deceleration release: "
+                             "it needs sensor_fallback = true, guard = true and "
+                             "guard_deceleration > 0")
         if self.fallback_target_scale != 1.0 and not self.sensor_fallback:
             raise ValueError("fallback_target_scale applies after a sensor alarm only with "
                              "sensor_fallback = true")

@@ -248,8 +248,13 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
             # then, so the switch reads as no deceleration
             momentum_deceleration, momentum_lowpass = filtered_deceleration(
                 state.momentum_lowpass, w_momentum, dt)
-            triggered = triggered | ((state.fallback > 0.0)
-                                     & (momentum_deceleration > cfg.guard_deceleration))
+            # ... and so it does while J1 is above sensor_suspect x its threshold: a stuck
+            # sensor that hides a wheel running into lock before the alarm
+            suspect = state.fallback > 0.0
+            if cfg.sensor_suspect:
+                suspect = suspect | ((t >= loop.evaluation.start) & (
+                    state.J[0] > cfg.sensor_suspect * loop.evaluation.thresholds[0]))
+            triggered = triggered | (suspect & (momentum_deceleration > cfg.guard_deceleration))
     if (cfg.guard and cfg.guard_deceleration) or cfg.slip_search:
         wheel_lowpass = wheel_lowpass_next
     guard = triggered | (state.guard_hold > 0.0)

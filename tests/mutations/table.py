@@ -219,4 +219,11 @@ MUTATIONS = [
                  "    for q in range(M.n_gains):\n        K_r = Kb_r[M.rule_of(q)]")],
          tests=["tests/test_polytope.py::test_polytope_design_holds_at_every_mass_of_its_box_"
                 "where_the_nominal_design_does_not"]),
+    dict(name="stuck-sensor release only after the alarm",
+         defect="the momentum deceleration release ignores a suspect sensor (J1 above half its "
+                "threshold) and waits for the alarm",
+         edits=[("eabs_jax/closed_loop/step.py", "            if cfg.sensor_suspect:",
+                 "            if False and cfg.sensor_suspect:")],
+         tests=["tests/test_robust_options.py::test_suspect_sensor_release_keeps_a_stuck_"
+                "sensors_hidden_wheel_rolling"]),
 ]

@@ -8,7 +8,7 @@ applied (t = 0), fault-free, lambda* = 0.8 x the reported curve's peak slip, the
 noise seeds 0-2.  The runways: the
 four magic-formula presets with the true peak D x 0.8, 1.0, 1.2 (reported: the preset), and
 Burckhardt's dry asphalt with c1, c3 x 0.8, 1.0, 1.2 (reported: dry).  The designs: the robust
-loop of ``docs/results/robust/robust.toml`` (``ROBUST_LOOP``) and variants of its friction
+loop of ``studies/examples/robust.toml`` (``ROBUST_LOOP``) and variants of its friction
 estimator (``DESIGNS``; the third is the robust loop's estimator before 2026-12-21).  README.md beside this file holds the measured table.
 """
 from __future__ import annotations
