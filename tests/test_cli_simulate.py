@@ -86,5 +86,6 @@ def test_robust_loop_constants_are_the_committed_robust_study():
     study = load_study(robust.parents[2] / "studies/examples/robust.toml")
     assert study.eval_start == ROBUST_EVAL_START
     assert study.base_params("dry").mu_U == ROBUST_MU_U
-    for name in ("robust", "robust_no_ftc", "robust_misreport_dry", "robust_misreport_wet"):
-        assert dict(load_study(robust / f"{name}.toml").gains.polytope) == ROBUST_POLYTOPE, name
+    for path in (robust.parents[2] / "studies/examples/robust.toml", robust / "robust_no_ftc.toml",
+                 robust / "robust_misreport_dry.toml", robust / "robust_misreport_wet.toml"):
+        assert dict(load_study(path).gains.polytope) == ROBUST_POLYTOPE, path
