@@ -124,7 +124,7 @@ LOOPS = ("paper", "robust")
 #: [J1_th, J2_th] of the committed robustness study's robust design
 #: (docs/results/robust/robust.summary.json): thresholds from fault-free behaviour on the whole
 #: uncertain runway distribution, the default of ``--loop robust``.
-ROBUST_THRESHOLDS = (2.83, 1.07)
+ROBUST_THRESHOLDS = (3.173, 1.145)
 #: Friction premise box of the robust design, ``mu_m in [mu_L, ROBUST_MU_U]``.
 ROBUST_MU_U = 1.3
 #: Mass box (kg) of the robust design: one gain set and one Lyapunov matrix per LMI certified

@@ -27,8 +27,8 @@ with units.
 
 --loop robust: the runway-robust loop of the committed robustness study (docs/method.md
 section 3a: friction estimate, momentum wheel speed and residual, anti-lock guard, sensor
-fallback; gains over the friction box mu_m in [mu_L, 1.3]; alarms from 2 s), with that study's
-thresholds J1_th = 2.83, J2_th = 1.07 unless --thresholds is given.
+fallback; gains over the friction box mu_m in [mu_L, 1.3] and its masses; alarms from 2 s), with that study's
+thresholds J1_th = 3.173, J2_th = 1.145 unless --thresholds is given.
 --friction-step SCALE@T: from T seconds on the true runway returns SCALE times its friction at
 every slip (a wet patch: 0.7@5); the reported runway stays.
 
