@@ -1,4 +1,4 @@
-"""Closed loop: the paper's experiment (issue 4 Must-show), dt halving, jit/vmap/grad, input checks."""
+"""Closed loop: the paper's experiment, dt halving, jit/vmap/grad, input checks."""
 import json
 from pathlib import Path
 

@@ -36,11 +36,37 @@ SMALL = {
                   (r"(?m)^iterations = 30", "iterations = 2"),
                   (r"(?m)^calibration_runs = 16", "calibration_runs = 2"),
                   (r"(?m)^runs = 256", "runs = 2"), (r"onset = \[1\.2, 1\.8\]", "onset = [1.0, 1.4]")],
+    "tune_robust.toml": [(r"(?m)^n_train = 128", "n_train = 2"),
+                         (r"(?m)^n_test = 2000", "n_test = 2"),
+                         (r"(?m)^iterations = 20", "iterations = 2"),
+                         (r"(?m)^runs = 400", "runs = 4")],
 }
 
 
+#: Examples whose smallest run costs minutes (``tune_theorem4.toml``: the one-step Theorem 4
+#: base design and the 8-vertex layer's cold solve): file -> its committed run, whose
+#: ``tuned.json`` must carry this file's configuration as it parses today.
+COMMITTED_RUNS = {"tune_theorem4.toml": "docs/results/tuning/theorem4"}
+
+
 def test_every_example_is_covered():
-    assert sorted(p.name for p in EXAMPLES.iterdir() if p.suffix == ".toml") == sorted(SMALL)
+    assert sorted(p.name for p in EXAMPLES.iterdir() if p.suffix == ".toml") == sorted(
+        [*SMALL, *COMMITTED_RUNS])
+
+
+@pytest.mark.parametrize("name", sorted(COMMITTED_RUNS))
+def test_committed_run_is_the_shipped_examples(name):
+    """The committed results were made by this file: its parsed configuration equals the one
+    recorded in the run's tuned.json, and the run's held-out table and gains certificate are
+    there."""
+    from studies.tuning.tuning_file import load_config
+
+    run = EXAMPLES.parents[1] / COMMITTED_RUNS[name]
+    tuned = json.loads((run / "tuned.json").read_text())
+    assert tuned["config"] == json.loads(json.dumps(load_config(EXAMPLES / name).as_dict()))
+    assert tuned["certificate"]["passed"] is True and not tuned["certificate"]["failures"]
+    heldout = json.loads((run / "heldout.json").read_text())
+    assert {"initial", "tuned", "tuned_evaluation_initial_gains"} <= set(heldout)
 
 
 def _small_copy(name: str, directory: Path) -> Path:
@@ -177,3 +203,45 @@ def test_tune_example_runs(workdir, monkeypatch, capsys):
     text = capsys.readouterr().out
     assert "false-alarm rate" in text and "iter   1" in text and "surrogate FA" in text
     assert "exact objective" in text and "guard floor J1" in text
+
+
+def test_tune_on_the_robustness_study_flies_its_landings(workdir, monkeypatch, capsys):
+    """``[montecarlo] study``: the thresholds tuned over the robustness study's landings (two
+    iterations), never below the guard floor; the held-out study at the initial and the tuned
+    thresholds; the recorded training landings are the study's own (their J peaks equal the
+    Monte-Carlo runner's for the same runs at the same thresholds)."""
+    import jax.numpy as jnp
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    from eabs_jax.batch import base_key
+    from studies.montecarlo.study import load_study
+    from studies.montecarlo.study_gains import study_gains
+    from studies.tuning.study_landings import landing_traces
+
+    monkeypatch.chdir(workdir)
+    assert main(["tune", "--config", "tune_robust.toml", "--out", "tune_robust"]) == 0
+    out = workdir / "tune_robust"
+    tuned = json.loads((out / "tuned.json").read_text())
+    study = load_study(workdir / "robust.toml")
+    calibrated = json.loads((out / "thresholds.json").read_text())
+    assert tuned["initial"]["thresholds"] == [calibrated["J1_th"], calibrated["J2_th"]]
+    assert len(tuned["history"]) == 2 and tuned["window"] == study.window
+    for row in tuned["history"]:
+        assert row["window"] == pytest.approx(study.window, rel=1e-12)
+        assert all(t >= f * (1 - 1e-12) for t, f in zip(row["thresholds"], tuned["floor"]))
+    held = json.loads((out / "heldout.json").read_text())
+    for name in ("initial", "tuned"):
+        summary = json.loads((out / f"heldout_{name}" / "summary.json").read_text())
+        assert summary["n_runs"] == 2 and held[name]["runs"] == 2
+        assert held[name]["missed"] == summary["missed_detection_rate"]
+    th = held["tuned"]["thresholds"]
+    assert th == tuned["thresholds"]
+    runs = pq.read_table(out / "heldout_tuned" / "runs.parquet").to_pandas()
+    trace, _, _ = landing_traces(study, study_gains(study).stack, 2)(
+        base_key(held["tuned"]["seed"]), jnp.asarray(th))
+    judged = np.asarray(trace.active & (trace.t >= study.eval_start))[..., None]
+    peaks = np.max(np.where(judged, np.asarray(trace.J), -np.inf), axis=1)
+    np.testing.assert_allclose(peaks, runs[["peak_J1", "peak_J2"]].to_numpy(), rtol=1e-9)
+    text = capsys.readouterr().out
+    assert "missed, sensor faults" in text and "guard" in text

@@ -161,6 +161,15 @@ def tune_edit(*pairs: str):
     return make
 
 
+def tune_landings(text: str):
+    """A tuning file on the hostile study's landings (``[montecarlo] study``) plus ``text``."""
+    def make(base: Path, case: str) -> str:
+        head = '[montecarlo]\nstudy = "../study.toml"\n'
+        return str(_write(base, f"{case}.tune.toml", text if "[montecarlo]" in text
+                          else head + text + "\n"))
+    return make
+
+
 def fixed(relative: str):
     return lambda base, case: str(base / relative)
 
@@ -492,6 +501,28 @@ CASES = [
     ("tune-lmi-theorem4-gamma-text", "tune",
      {"--config": tune_edit("[initial]", '[lmi]\nobserver = "theorem4"\ntune = ["gamma"]\n'
                                         'gamma = "one"\n[initial]')}, (), "[lmi] gamma"),
+    ("tune-landings-study-missing", "tune",
+     {"--config": tune_landings('[montecarlo]\nstudy = "nope.toml"\n')}, (),
+     "[montecarlo] study"),
+    ("tune-landings-study-number", "tune",
+     {"--config": tune_landings("[montecarlo]\nstudy = 3\n")}, (), "[montecarlo] study"),
+    ("tune-landings-study-invalid", "tune",
+     {"--config": tune_landings('[montecarlo]\nstudy = "../req.toml"\n')}, (),
+     "[montecarlo] study"),
+    ("tune-landings-own-horizon", "tune",
+     {"--config": tune_landings("[study]\nt_final = 3.0")}, (), "[study] ['t_final']"),
+    ("tune-landings-initial", "tune",
+     {"--config": tune_landings("[initial]\nmargin = 1.5")}, (), "[initial]"),
+    ("tune-landings-lmi", "tune",
+     {"--config": tune_landings('[lmi]\ntune = ["eps"]')}, (), "[lmi]"),
+    ("tune-landings-n-train-over-memory", "tune",
+     {"--config": tune_landings("[study]\nn_train = 10000000")}, (), "[study] n_train"),
+    ("tune-landings-same-seeds", "tune",
+     {"--config": tune_landings("[study]\ntrain_seed = 3\ntest_seed = 3")}, (),
+     "train_seed and test_seed"),
+    ("tune-landings-guard-seed", "tune",
+     {"--config": tune_landings("[study]\ntrain_seed = 3\n[guard]\nfa_guard = 1.1\nseed = 3")},
+     (), "[guard] seed"),
     # --- synth
     ("synth-eps-nan", "synth", {}, ("--eps", "nan"), "--eps"),
     ("synth-eps-negative", "synth", {}, ("--eps", "-1"), "--eps"),

@@ -1,4 +1,4 @@
-"""Every notebook in ``notebooks/`` (jupytext ``py:percent``) runs top to bottom (issue 8).
+"""Every notebook in ``notebooks/`` (jupytext ``py:percent``) runs top to bottom.
 
 Each ``notebooks/*.py`` is converted in memory with jupytext and executed with nbclient in a
 kernel started from *this* interpreter (an explicit kernel spec pointing at

@@ -1,4 +1,4 @@
-"""Synthesis (issue 3): Theorems 1-2 LMIs, block derivations, certificates, messages."""
+"""Synthesis: Theorems 1-2 LMIs, block derivations, certificates, messages."""
 import numpy as np
 import pytest
 

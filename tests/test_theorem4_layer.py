@@ -5,31 +5,18 @@ log vartheta_2 and log eps_4 match central differences of re-solved SDPs, and th
 the tuner's scalar synthesis puts its gains in a GainSet, differentiably, and reports an
 infeasible point instead of accepting it.
 
-Two vertices of the ``paper`` model (the extremes of the rule grid) keep the cold solve
-short while the gains of different vertices stay coupled through the shared Pb, y_v, P2, P3.
+The layer is :func:`theorem4_fixtures.layer` (two vertices of the ``paper`` model).
 """
-from functools import lru_cache
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from eabs_jax.params import make_params
-from synthesis.scaling import scaled_model
-from eabs_jax.gains import GainSet
-from synthesis.theorem4_layer import (PAPER_POINT, SCALARS4, Theorem4SDP, TunedTheorem4,
-                                      certify_gains, certify_layer, sub_model)
+from synthesis.theorem4_layer import (PAPER_POINT, SCALARS4, TunedTheorem4, certify_gains,
+                                      certify_layer)
+from theorem4_fixtures import layer, tuned as _tuned
 
-THETA = np.log(PAPER_POINT)
 H = 1e-3
-
-
-@lru_cache(maxsize=None)
-def layer():
-    M = scaled_model(make_params(), "paper")
-    sdp = Theorem4SDP(sub_model(M, [0, M.n_rules - 1]))
-    return sdp, sdp.solve(THETA)
 
 
 def _gain_blocks(sdp, x):
@@ -77,16 +64,6 @@ def test_theorem4_gain_derivatives_match_central_differences_of_re_solves(j):
         for ref in (a, richardson):
             err = np.linalg.norm(d - ref) / np.linalg.norm(ref)
             assert err < 1e-3, (SCALARS4[j], name, err)
-
-
-def _tuned():
-    sdp, sol = layer()
-    n_q, n_u, n_x = sol.K.shape
-    n_xb, n_y = sol.W.shape[1:]
-    z = np.zeros
-    base = GainSet(z((n_xb, n_y)), z((n_xb, n_y)), z((n_q, n_xb, n_y)), z((n_q, n_xb, n_y)),
-                   z((n_q,) + sol.V.shape[1:]), z((n_q, n_u, n_x)), sdp.spec.rho)
-    return sdp, sol, TunedTheorem4(sdp, base, SCALARS4, sol.theta)
 
 
 def test_tuned_theorem4_gains_and_their_gradient_through_the_layer():

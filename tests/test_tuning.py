@@ -1,4 +1,4 @@
-"""Issue 6: gradients of the tuning loss agree with central finite differences (float64); the
+"""Gradients of the tuning loss agree with central finite differences (float64); the
 surrogate tracks the exact metrics (no saturation); the tuner returns the iterate with the
 lowest EXACT training objective; an infeasible LMI step is shrunk, never accepted."""
 from typing import NamedTuple

@@ -1,4 +1,4 @@
-"""Issue 6: ``eabs tune`` on a tiny study writes its files; bad configs are refused early."""
+"""``eabs tune`` on a tiny study writes its files; bad configs are refused early."""
 import json
 
 import numpy as np

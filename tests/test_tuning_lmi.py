@@ -1,5 +1,5 @@
-"""Issue 6: the LMI scalars of the regularised Theorem 1 and Theorem 2 SDPs (implicit
-differentiation) reach the simulation: derivatives of the SDP solution, of a gain functional
+"""The LMI scalars of the regularised Theorem 1 and Theorem 2 SDPs and of the Theorem 4 layer
+(implicit differentiation) reach the simulation: derivatives of the SDP solution, of a gain functional
 and of the study loss through ``lax.scan`` against central differences of re-solved SDPs;
 infeasible scalars are reported, never accepted; the tuned gains artifact is re-certified
 from the file."""
@@ -13,6 +13,7 @@ import pytest
 from synthesis.differentiable import (LayerSpec, RegularisedObserverSDP, TunedObserver, certify,
                                       default_theta)
 from synthesis.scaling import scaled_model
+from theorem4_fixtures import layer_rules, tuned as theorem4_tuned
 from tuning_fixtures import PARAMS, TP0, gains, loss_fn, value_and_grads
 
 
@@ -121,3 +122,30 @@ def test_theorem2_scalars_reach_the_study_loss_through_the_simulation():
     grad, fd, loss0 = _loss_gradient_vs_central_differences(*layer("theorem2"))
     assert abs(grad - fd) <= 1e-3 * abs(fd), (grad, fd)
     assert abs(fd) > 1e-7 * loss0
+
+
+def test_theorem4_scalars_reach_the_study_loss_through_the_simulation():
+    """d(study loss)/d(log gamma, log vartheta_1, log vartheta_2, log eps_4): reverse mode
+    through ``lax.scan`` and the Theorem 4 layer's implicit derivative against central
+    differences that re-solve (31)-(32) at each scalar x (1 +- h).  The two-vertex layer
+    (:mod:`theorem4_fixtures`) designs rules 0 and n_rules - 1: its K, W2, V2 replace those
+    rules of the Theorem 3 set, so the controller and Observer 2 (J2 of the ``paper``
+    scheme) both carry the scalars into the loss."""
+    _, _, tuned = theorem4_tuned()
+    base = gains()
+    rules = jnp.asarray(layer_rules(base.K.shape[0]))
+
+    def embedded(th):
+        g = tuned.gains(th)
+        return base._replace(**{k: getattr(base, k).at[rules].set(getattr(g, k))
+                                for k in ("K", "W2", "V2")})
+
+    th0, h = jnp.asarray(tuned.initial()), 1e-3
+    g0, pullback = jax.vjp(embedded, th0)
+    loss0, (_, d_gains) = value_and_grads()(TP0, g0)
+    grad = np.asarray(pullback(d_gains)[0])
+    loss = lambda th: float(loss_fn()(TP0, embedded(th)))
+    fd = np.array([(loss(th0 + h * e) - loss(th0 - h * e)) / (2 * h)
+                   for e in np.eye(len(th0))])
+    assert np.all(np.abs(grad - fd) <= 1e-3 * np.abs(fd)), (grad, fd)
+    assert np.all(np.abs(fd[:3]) > 1e-7 * float(loss0)), fd   # gamma, vartheta_1, vartheta_2

@@ -1,4 +1,4 @@
-"""Verifier (issue 7): margins, Clopper-Pearson, requirements TOML, certificate agreement."""
+"""Verifier: margins, Clopper-Pearson, requirements TOML, certificate agreement."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -118,7 +118,7 @@ values = [1.0, 1.0]
 
 
 def test_seeded_defect_threshold_too_low_is_found_and_replayed(tmp_path):
-    """Issue 7, 'a seeded defect is found': with the detection thresholds divided by 100 the
+    """A seeded defect is found: with the detection thresholds divided by 100 the
     verifier's verdict names R1 (false alarms in the fault-free twins), and the counterexample
     it writes replays with the validating ``simulate()`` to the same margin.
 

@@ -117,10 +117,10 @@ def make_objective(params, gains, scenarios, keys, dt, n_steps, config, start, w
 def project_window(tp: TuneParams, bounds) -> TuneParams:
     """``tp`` with ``log t*`` projected into ``[log lo, log hi]`` (the ring buffer holds at
     most ``hi``; below ``2 dt`` the window has no sample): an explicit projection, recorded in
-    the history, instead of a silent cap inside the evaluation."""
+    the history, instead of a silent cap inside the evaluation.  ``lo == hi`` pins t*."""
     lo, hi = (float(b) for b in bounds)
-    if not 0 < lo < hi:
-        raise ValueError(f"window bounds must satisfy 0 < lo < hi, got {bounds}")
+    if not 0 < lo <= hi:
+        raise ValueError(f"window bounds must satisfy 0 < lo <= hi, got {bounds}")
     return tp._replace(log_window=jnp.clip(tp.log_window, np.log(lo), np.log(hi)))
 
 

@@ -164,20 +164,8 @@ def thresholds_for(study: Study, runner: ChunkRunner, out: Path, progress: bool,
             saved = {}  # a torn or foreign file: calibrate again and rewrite it
         if isinstance(saved, dict) and saved.get("key") == json.loads(json.dumps(key)):
             return {**saved, "source": "reused"}
-    evaluation = default_evaluation(study.window, (np.inf, np.inf), study.eval_start)
-    fault_free = spec.calibrate_on == "fault_free"
-    peaks, healthy = [], []
-    indices = np.arange(spec.calibration_runs)
-    bar = _bar(progress, indices.size, "calibration")
-    for part in storage.contiguous_runs(indices, runner.chunk_size):
-        result = runner.run(base_key(study.seed, calibration=True), part, evaluation,
-                            fault_free=fault_free)
-        peaks.append(np.stack([result.metrics.peak_J1, result.metrics.peak_J2], axis=1))
-        healthy.append(np.stack([np.asarray(result.samples.sensor.kind) == 0,
-                                 np.asarray(result.samples.actuator.kind) == 0], axis=1))
-        bar.update(part.size)
-    bar.close()
-    peaks, healthy = np.concatenate(peaks), np.concatenate(healthy)
+    peaks, healthy = calibration_peaks(study, runner, study.seed, spec.calibration_runs,
+                                       progress)
     finite = np.isfinite(peaks)
     values, counts, quantiles = [], [], {}
     for channel in range(2):
@@ -199,6 +187,27 @@ def thresholds_for(study: Study, runner: ChunkRunner, out: Path, progress: bool,
              "healthy_runs": counts, "peak_quantiles": quantiles}
     storage.write_json_atomic(saved, path)
     return {**saved, "source": "calibrated"}
+
+
+def calibration_peaks(study: Study, runner: ChunkRunner, seed: int, runs: int,
+                      progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """J1 / J2 peaks (runs, 2) of ``runs`` calibration landings (the calibration stream of
+    ``seed``, infinite thresholds) and which channel of each is healthy (runs, 2): fault-free
+    landings, or with ``[thresholds] calibrate_on = "healthy_channel"`` the study's faults."""
+    evaluation = default_evaluation(study.window, (np.inf, np.inf), study.eval_start)
+    fault_free = study.thresholds.calibrate_on == "fault_free"
+    peaks, healthy = [], []
+    indices = np.arange(runs)
+    bar = _bar(progress, indices.size, "calibration")
+    for part in storage.contiguous_runs(indices, runner.chunk_size):
+        result = runner.run(base_key(seed, calibration=True), part, evaluation,
+                            fault_free=fault_free)
+        peaks.append(np.stack([result.metrics.peak_J1, result.metrics.peak_J2], axis=1))
+        healthy.append(np.stack([np.asarray(result.samples.sensor.kind) == 0,
+                                 np.asarray(result.samples.actuator.kind) == 0], axis=1))
+        bar.update(part.size)
+    bar.close()
+    return np.concatenate(peaks), np.concatenate(healthy)
 
 
 def run_study(study: Study, options: RunOptions) -> RunReport:

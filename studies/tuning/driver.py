@@ -163,6 +163,9 @@ def run_tuning(config: TuneConfig, out: Path, log=print) -> dict:
     from eabs_jax.tuning.optimize import exact_objective, make_objective
     from synthesis import design_gains
 
+    if config.landings is not None:     # [montecarlo] study: its own landings
+        from studies.tuning.study_landings import run_landing_tuning
+        return run_landing_tuning(config, out, log)
     s, ini, opt = config.study, config.initial, config.optimizer
     out = Path(out)
     t_start = time.perf_counter()

@@ -3,11 +3,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from eabs_jax.evaluation import SCHEMES
 from eabs_jax.tuning import LossWeights, SurrogateConfig
 from studies.toml_files import read_toml
-from studies.validation import TRACE_MEMORY_MB, buffer_fits, number, step_and_horizon
+from studies.validation import (TRACE_MEMORY_MB, TRACE_WORDS_PER_STEP, buffer_fits, number,
+                                step_and_horizon)
 
 OPTIMIZERS = ("adam",)
 #: LMI scalars each differentiable layer can tune: synthesis.differentiable.SCALARS (eps of
@@ -97,6 +99,24 @@ class LmiSection:
 
 
 @dataclass(frozen=True)
+class MonteCarloSection:
+    """Tune on a Monte-Carlo study's own landings (``studies.tuning.study_landings``).
+
+    ``study``: its TOML file, relative to the tuning file's folder.  Its distribution, loop,
+    gains, horizon, dt, t* and evaluation start replace the tuning file's own scenarios; its
+    ``[thresholds]`` give the initial thresholds; t* is not tuned.  Only ``n_train``,
+    ``n_test``, ``train_seed`` and ``test_seed`` of ``[study]`` apply, and ``[initial]`` and
+    ``[lmi]`` are refused.
+    """
+
+    study: str | None = None
+
+
+#: The ``[study]`` keys a ``[montecarlo]`` tuning file keeps (the study file sets the rest).
+MONTECARLO_STUDY_KEYS = ("n_train", "n_test", "train_seed", "test_seed")
+
+
+@dataclass(frozen=True)
 class TuneConfig:
     study: StudySection = field(default_factory=StudySection)
     loss: LossWeights = LossWeights()
@@ -105,13 +125,17 @@ class TuneConfig:
     initial: InitialSection = field(default_factory=InitialSection)
     lmi: LmiSection = field(default_factory=LmiSection)
     guard: GuardSection = field(default_factory=GuardSection)
+    montecarlo: MonteCarloSection = field(default_factory=MonteCarloSection)
+    landings: object = None      # the loaded Monte-Carlo Study of [montecarlo] study, or None
 
     def as_dict(self) -> dict:
         from dataclasses import asdict
         return {"study": asdict(self.study), "loss": self.loss._asdict(),
                 "surrogate": self.surrogate._asdict(), "optimizer": asdict(self.optimizer),
                 "initial": asdict(self.initial), "lmi": asdict(self.lmi),
-                "guard": asdict(self.guard)}
+                "guard": asdict(self.guard),
+                **({} if self.montecarlo.study is None else
+                   {"montecarlo": asdict(self.montecarlo)})}
 
 
 def _check_keys(table, known, where):
@@ -137,19 +161,19 @@ def _num(where, key, value, kind=float, low=None, high=None, open_low=False):
     return value
 
 
-def parse_config(raw: dict) -> TuneConfig:
-    """Validated :class:`TuneConfig` from a parsed TOML document (``ValueError`` naming the field)."""
+def parse_config(raw: dict, base_dir=Path(".")) -> TuneConfig:
+    """Validated :class:`TuneConfig` from a parsed TOML document (``ValueError`` naming the
+    field); ``base_dir``: the folder relative paths are read from (the tuning file's)."""
     sections = {"study": StudySection, "loss": LossWeights, "surrogate": SurrogateConfig,
                 "optimizer": OptimizerSection, "initial": InitialSection, "lmi": LmiSection,
-                "guard": GuardSection}
+                "guard": GuardSection, "montecarlo": MonteCarloSection}
     _check_keys(raw, sections, "top level")
     for name, cls in sections.items():
         known = cls._fields if hasattr(cls, "_fields") else cls.__dataclass_fields__
         _check_keys(raw.get(name, {}), known, name)
-    s = dict(raw.get("study", {}))
-    for key in ("n_train", "n_test", "train_seed", "test_seed"):
-        if key in s:
-            s[key] = _num("study", key, s[key], int, 0 if "seed" in key else 1)
+    if "montecarlo" in raw:
+        return _parse_montecarlo(raw, Path(base_dir))
+    s = _counts_and_seeds(raw)
     for key in ("t_final", "dt", "window_max", "noise_scale"):
         if key in s:
             s[key] = _num("study", key, s[key], float, 0.0, open_low=key != "noise_scale")
@@ -173,9 +197,6 @@ def parse_config(raw: dict) -> TuneConfig:
     buffer_fits(2 * (study.window_max / study.dt + 2) * max(study.n_train, study.n_test),
                 TRACE_MEMORY_MB, f"[study] window_max = {study.window_max:g} s at dt = "
                 f"{study.dt:g} s over the training / held-out batch")
-    if study.train_seed == study.test_seed:
-        raise ValueError(f"[study] train_seed and test_seed must differ (both {study.train_seed})"
-                         ": the held-out evaluation would reuse the training scenarios")
     if study.dt >= study.t_final:
         raise ValueError(f"[study] dt {study.dt} must be below t_final {study.t_final}")
     if not study.onset[1] < study.t_final:
@@ -183,19 +204,9 @@ def parse_config(raw: dict) -> TuneConfig:
     if not study.start < study.onset[0]:
         raise ValueError(f"[study] start {study.start} must precede the earliest onset "
                          f"{study.onset[0]} (no fault-free part to judge false alarms)")
-    loss = LossWeights(**{k: _num("loss", k, v, float, 0.0)
-                          for k, v in raw.get("loss", {}).items()})
-    surrogate = SurrogateConfig(**{k: _num("surrogate", k, v, float, 0.0, open_low=True)
-                                   for k, v in raw.get("surrogate", {}).items()})
+    loss, surrogate = _parse_loss(raw)
     lmi = _parse_lmi(dict(raw.get("lmi", {})), study)
-    o = dict(raw.get("optimizer", {}))
-    if o.get("name", "adam") not in OPTIMIZERS:
-        raise ValueError(f"[optimizer] name {o['name']!r}: choose one of {OPTIMIZERS}")
-    if "learning_rate" in o:
-        o["learning_rate"] = _num("optimizer", "learning_rate", o["learning_rate"], float, 0.0,
-                                  open_low=True)
-    if "iterations" in o:
-        o["iterations"] = _num("optimizer", "iterations", o["iterations"], int, 1)
+    optimizer = _parse_optimizer(dict(raw.get("optimizer", {})))
     i = dict(raw.get("initial", {}))
     if "margin" in i:
         i["margin"] = _num("initial", "margin", i["margin"], float, 1.0)
@@ -208,7 +219,77 @@ def parse_config(raw: dict) -> TuneConfig:
         raise ValueError(f"[initial] window {initial.window} must lie in [2 dt, window_max = "
                          f"{study.window_max}]")
     guard = _parse_guard(dict(raw.get("guard", {})), study, "guard" in raw)
-    return TuneConfig(study, loss, surrogate, OptimizerSection(**o), initial, lmi, guard)
+    return TuneConfig(study, loss, surrogate, optimizer, initial, lmi, guard)
+
+
+def _parse_montecarlo(raw: dict, base_dir: Path) -> TuneConfig:
+    """A tuning file with ``[montecarlo] study``: the study file loaded and validated now;
+    the tuning file's own scenario keys refused (the study sets them)."""
+    from studies.montecarlo.study import load_study
+
+    path = raw["montecarlo"].get("study")
+    if not isinstance(path, str) or not path:
+        raise ValueError(f"[montecarlo] study must be the path of a Monte-Carlo study TOML file, "
+                         f"got {path!r}")
+    for section in ("initial", "lmi"):
+        if section in raw:
+            raise ValueError(f"[{section}] does not apply with [montecarlo]: the initial "
+                             "thresholds are the study's [thresholds] and its gains are fixed; "
+                             f"remove [{section}]")
+    own = sorted(set(raw.get("study", {})) - set(MONTECARLO_STUDY_KEYS))
+    if own:
+        raise ValueError(f"[study] {own}: set by the Monte-Carlo study of [montecarlo] (only "
+                         f"{list(MONTECARLO_STUDY_KEYS)} apply here); remove them")
+    s = _counts_and_seeds(raw)
+    study = StudySection(**s)
+    file = base_dir / path
+    if not file.is_file():
+        raise ValueError(f"[montecarlo] study: file {file} does not exist")
+    try:
+        landings = load_study(file, n=max(study.n_test, 1))
+    except ValueError as err:
+        raise ValueError(f"[montecarlo] study {file}: {err}") from None
+    buffer_fits(study.n_train * landings.n_steps * TRACE_WORDS_PER_STEP, TRACE_MEMORY_MB,
+                f"[study] n_train = {study.n_train} recorded landings of {landings.t_final:g} s "
+                f"at dt = {landings.dt:g} s")
+    loss, surrogate = _parse_loss(raw)
+    optimizer = _parse_optimizer(dict(raw.get("optimizer", {})))
+    guard = _parse_guard(dict(raw.get("guard", {})), study, "guard" in raw)
+    return TuneConfig(study, loss, surrogate, optimizer, guard=guard,
+                      montecarlo=MonteCarloSection(str(path)), landings=landings)
+
+
+def _counts_and_seeds(raw: dict) -> dict:
+    """``[study]`` with its run counts and seeds checked (the seeds distinct)."""
+    s = dict(raw.get("study", {}))
+    for key in MONTECARLO_STUDY_KEYS:
+        if key in s:
+            s[key] = _num("study", key, s[key], int, 0 if "seed" in key else 1)
+    seeds = [s.get(k, getattr(StudySection, k)) for k in ("train_seed", "test_seed")]
+    if seeds[0] == seeds[1]:
+        raise ValueError(f"[study] train_seed and test_seed must differ (both {seeds[0]}): the "
+                         "held-out evaluation would reuse the training scenarios")
+    return s
+
+
+def _parse_loss(raw: dict) -> tuple[LossWeights, SurrogateConfig]:
+    """The ``[loss]`` weights and the ``[surrogate]`` temperatures."""
+    loss = LossWeights(**{k: _num("loss", k, v, float, 0.0)
+                          for k, v in raw.get("loss", {}).items()})
+    surrogate = SurrogateConfig(**{k: _num("surrogate", k, v, float, 0.0, open_low=True)
+                                   for k, v in raw.get("surrogate", {}).items()})
+    return loss, surrogate
+
+
+def _parse_optimizer(o: dict) -> OptimizerSection:
+    if o.get("name", "adam") not in OPTIMIZERS:
+        raise ValueError(f"[optimizer] name {o['name']!r}: choose one of {OPTIMIZERS}")
+    if "learning_rate" in o:
+        o["learning_rate"] = _num("optimizer", "learning_rate", o["learning_rate"], float, 0.0,
+                                  open_low=True)
+    if "iterations" in o:
+        o["iterations"] = _num("optimizer", "iterations", o["iterations"], int, 1)
+    return OptimizerSection(**o)
 
 
 def _parse_guard(g: dict, study: StudySection, present: bool) -> GuardSection:
@@ -255,4 +336,5 @@ def _parse_lmi(m: dict, study: StudySection) -> LmiSection:
 
 
 def load_config(path) -> TuneConfig:
-    return parse_config(read_toml(path, "tuning config"))
+    path = Path(path)
+    return parse_config(read_toml(path, "tuning config"), base_dir=path.parent)
