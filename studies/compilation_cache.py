@@ -5,6 +5,11 @@
 (``off`` switches it off) say otherwise: a second invocation of the same study loads its
 compiled loop instead of compiling it again.  The cache returns the executable of an identical
 program, so results are unchanged.
+
+Beside it, :func:`program_cache` keeps the traced chunk programs of Monte-Carlo studies
+(:mod:`eabs_jax.batch.program_cache`) in ``eabs-programs/`` of that folder, or in
+``EABS_PROGRAM_CACHE_DIR`` (``off`` switches it off): with both, a second invocation neither
+traces nor compiles its loop.
 """
 from __future__ import annotations
 
@@ -21,9 +26,29 @@ def compilation_cache_dir() -> Path | None:
         return Path(env)
     env = os.environ.get("EABS_XLA_CACHE_DIR")
     if env is not None:
-        return None if env.strip().lower() in ("off", "0", "none", "") else Path(env)
+        return None if _off(env) else Path(env)
     base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
     return Path(base) / "eabs-jax" / "xla"
+
+
+def _off(value: str) -> bool:
+    return value.strip().lower() in ("off", "0", "none", "")
+
+
+def program_cache():
+    """The :class:`eabs_jax.batch.program_cache.ProgramCache` of the studies: in
+    ``EABS_PROGRAM_CACHE_DIR`` when set (``off``: None), else in ``eabs-programs/`` of JAX's
+    persistent compilation cache folder when one is set (``jax_compilation_cache_dir``), else
+    None (every invocation traces)."""
+    import jax
+
+    from eabs_jax.batch.program_cache import ProgramCache
+
+    env = os.environ.get("EABS_PROGRAM_CACHE_DIR")
+    if env is not None:
+        return None if _off(env) else ProgramCache(env)
+    xla = jax.config.jax_compilation_cache_dir
+    return ProgramCache(Path(xla) / "eabs-programs") if xla else None
 
 
 def enable_compilation_cache(min_compile_seconds: float = 1.0) -> Path | None:

@@ -1,6 +1,7 @@
 """Batch engine: sampling is a pure function of (seed, run index); rows are bitwise identical
 whatever the chunk size and whatever the number of devices (meshes of 1 and 4 of the 4 host
-devices of one subprocess)."""
+devices of one subprocess), and whether the chunk program was traced or loaded from the
+program cache; the cache's key moves with everything the program closes over."""
 from __future__ import annotations
 
 import os
@@ -39,7 +40,7 @@ SCRIPT = textwrap.dedent("""
     evaluation = default_evaluation(0.2, (1.0, 0.05), 0.4)
     config = LoopConfig(window_capacity=202)
     out = {}
-    for devices, size in [(1, 4), (4, 32)]:
+    for devices, size in [(1, 4)]:
         mesh = Mesh(np.array(jax.local_devices()[:devices]), ("runs",))
         runner = ChunkRunner(space, make_params(), gains, config, 1e-3, 1200, size, mesh=mesh,
                              lane_width=4)
@@ -47,6 +48,18 @@ SCRIPT = textwrap.dedent("""
                  for c in chunks(np.arange(20), runner.chunk_size)]
         for k in parts[0]:
             out[f"{devices}x{size}:{k}"] = np.concatenate([p[k] for p in parts])
+    # chunks of 32 on all 4 devices through a program cache: traced and exported by a first
+    # runner, loaded (not traced) by a second one; both run the exported program everywhere
+    from eabs_jax.batch.program_cache import ProgramCache
+    mesh = Mesh(np.array(jax.local_devices()), ("runs",))
+    hows = []
+    for name in ("exported", "loaded"):
+        runner = ChunkRunner(space, make_params(), gains, config, 1e-3, 1200, 32, mesh=mesh,
+                             lane_width=4, programs=ProgramCache(sys.argv[2]))
+        hows.append(runner.compile(base_key(7), evaluation)["program"])
+        for k, v in to_columns(*runner.run(base_key(7), np.arange(20), evaluation)[1:]).items():
+            out[f"{name}:{k}"] = v
+    out["hows"] = np.array(hows)
     out["devices"] = np.array(len(jax.local_devices()))
     np.savez(sys.argv[1], **{k: (v.astype(str) if v.dtype == object else v) for k, v in out.items()})
 """)
@@ -56,7 +69,8 @@ def _run(tmp_path, devices):
     env = dict(os.environ)
     env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
     path = tmp_path / "rows.npz"
-    subprocess.run([sys.executable, "-c", SCRIPT, str(path)], env=env, check=True, timeout=600)
+    subprocess.run([sys.executable, "-c", SCRIPT, str(path), str(tmp_path / "programs")],
+                   env=env, check=True, timeout=600)
     return dict(np.load(path))
 
 
@@ -100,11 +114,14 @@ def test_rows_identical_across_chunk_sizes_and_devices(tmp_path):
     exact = lambda a, b: np.array_equal(a, b, equal_nan=a.dtype.kind in "fc")
     names = [k.split(":", 1)[1] for k in rows if k.startswith("1x4:")]
     for name in names:
-        # chunks of 4 (1 device x 1 lane, 5 chunks) and one padded chunk of 32 (4 devices x
-        # 2 lanes, 20 runs): the same rows bit for bit
+        # chunks of 4 (1 device x 1 lane, 5 chunks, the directly traced program) and one
+        # padded chunk of 32 (4 devices x 2 lanes, 20 runs, the exported program, traced in
+        # that process or loaded from the cache): the same rows bit for bit
         one = column("1x4", name)
-        assert exact(one, column("4x32", name)), name
+        assert exact(one, column("exported", name)) and exact(one, column("loaded", name)), name
     assert np.isfinite(column("1x4", "peak_J1")).all()
+    assert list(rows["hows"]) == ["exported", "loaded"]
+    assert len(list((tmp_path / "programs").glob("*.bin"))) == 1
 
 
 def test_device_map_splits_in_order_and_checks_sizes():
@@ -123,3 +140,37 @@ def test_device_map_splits_in_order_and_checks_sizes():
     flat = np.array(jax.local_devices()[:1]).reshape(1, 1)
     with pytest.raises(ValueError, match="1-D"):
         DeviceMap(lambda x: x, Mesh(flat, ("a", "b")), 2)
+
+
+def test_program_cache_key_follows_the_closure_and_bad_files_are_misses(tmp_path):
+    """Every value the chunk program closes over moves the runner's closure fingerprint (so a
+    changed study never loads another's program); an unreadable file is a miss, not an
+    error."""
+    from eabs_jax.batch import PRESET_NAMES, stack_gains
+    from eabs_jax.batch.program_cache import ProgramCache
+    from eabs_jax.params import make_params
+    from studies.bench.bench_gains import standin_gains
+
+    gains = stack_gains([standin_gains(make_params(p)) for p in PRESET_NAMES])
+    kinds = choice([0, 1])
+    channel = ChannelSpace(kinds, uniform(0.6, 0.8), fixed(np.inf), (uniform(4, 8),) * 7,
+                           fixed(1.0), fixed(0.0))
+    space = SampleSpace(uniform(4500, 5500), uniform(55, 72), choice([0, 1]), REPORTED_TRUE,
+                        (("scale", fixed(1.0)),) * 4, None, fixed(1.0), fixed(1.0), channel,
+                        channel)
+    cache = ProgramCache(tmp_path)
+    args = dict(space=space, base=make_params(), gains=gains, config=LoopConfig(
+        window_capacity=202), dt=1e-3, n_steps=1200, chunk_size=4, lane_width=4)
+    closure = lambda **kw: ChunkRunner(**{**args, **kw}, programs=cache)._devices._closure
+    reference = closure()
+    assert closure() == reference
+    doubled = jax.tree_util.tree_map(lambda g: 2 * g, gains)
+    assert closure(gains=doubled) == reference        # the gains are an argument, not baked in
+    changed = [closure(dt=5e-4), closure(n_steps=1300), closure(lane_width=2),
+               closure(config=LoopConfig(window_capacity=202, ftc=False)),
+               closure(base=make_params(m=5200.0)), closure(reference_bandwidth=20.0),
+               closure(space=space._replace(v0=uniform(55, 70)))]
+    assert len({reference, *changed}) == len(changed) + 1
+    (tmp_path / "k.bin").write_bytes(b"not a program")
+    (tmp_path / "k.json").write_text('{"namedtuples": []}')
+    assert cache.load("k") is None and cache.load("absent") is None

@@ -5,6 +5,8 @@
   pure function of (seed, global run index).
 * :mod:`eabs_jax.batch.devices`: ``DeviceMap`` (one single-device program on every device of
   a 1-D mesh, the batch split by ``NamedSharding``), ``local_mesh``.
+* :mod:`eabs_jax.batch.program_cache`: ``ProgramCache`` (traced chunk programs exported to
+  disk with ``jax.export``, keyed by their closure, shapes, code and versions).
 * :mod:`eabs_jax.batch.runner`: ``ChunkRunner`` (fixed chunk size, padded last chunk, lanes
   of vmap on every local device), ``chunk_size_for`` (memory budget).
 * :mod:`eabs_jax.batch.columns`: ``to_columns`` (samples + metrics + isolation outcome).
@@ -13,6 +15,7 @@ from eabs_jax.batch.columns import ISOLATION_CLASSES, isolation_class, to_column
 from eabs_jax.batch.devices import DeviceMap, gather, local_mesh
 from eabs_jax.batch.distributions import (DIST_KINDS, Dist, check_dist, choice, draw, fixed,
                                           normal, support, uniform)
+from eabs_jax.batch.program_cache import ProgramCache
 from eabs_jax.batch.runner import (ChunkResult, ChunkRunner, bytes_per_run, chunk_size_for,
                                    chunks, stack_gains)
 from eabs_jax.batch.sampling import (CALIBRATION_STREAM, FAULT_NAMES, PRESET_NAMES,
@@ -21,9 +24,8 @@ from eabs_jax.batch.sampling import (CALIBRATION_STREAM, FAULT_NAMES, PRESET_NAM
                                      sample_run, tag)
 
 __all__ = ["CALIBRATION_STREAM", "ChannelSpace", "ChunkResult", "ChunkRunner", "DIST_KINDS",
-           "DeviceMap", "Dist", "FAULT_NAMES", "ISOLATION_CLASSES", "PRESET_NAMES",
+           "DeviceMap", "Dist", "FAULT_NAMES", "ISOLATION_CLASSES", "PRESET_NAMES", "ProgramCache",
            "REPORTED_TRUE", "RUNWAY_NAMES", "RunSample", "SampleSpace", "base_key",
-           "bytes_per_run", "check_dist", "choice", "chunk_size_for", "chunks", "draw",
-           "fixed", "gather", "isolation_class", "local_mesh", "no_faults", "normal",
-           "run_params", "run_scenario", "sample_run", "stack_gains", "support", "tag",
-           "to_columns", "uniform"]
+           "bytes_per_run", "check_dist", "choice", "chunk_size_for", "chunks", "draw", "fixed",
+           "gather", "isolation_class", "local_mesh", "no_faults", "normal", "run_params",
+           "run_scenario", "sample_run", "stack_gains", "support", "tag", "to_columns", "uniform"]

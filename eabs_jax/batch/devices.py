@@ -31,9 +31,13 @@ class DeviceMap:
     Args:
       fn: ``fn(batched, *shared) -> pytree`` with leading axis ``len(batched)`` on every leaf.
       mesh: a 1-D ``Mesh``; size: the batch size of every call (a multiple of the devices).
+      programs: a :class:`eabs_jax.batch.program_cache.ProgramCache`, or None; closure: the
+        fingerprint of everything ``fn`` closes over (required with ``programs``).  With
+        both, the traced program is exported to / loaded from ``programs`` and every device
+        runs the exported program.
     """
 
-    def __init__(self, fn, mesh: Mesh, size: int):
+    def __init__(self, fn, mesh: Mesh, size: int, programs=None, closure: str | None = None):
         if mesh.devices.ndim != 1:
             raise ValueError(f"the mesh must be 1-D, got shape {mesh.devices.shape}")
         if size % mesh.devices.size:
@@ -44,7 +48,10 @@ class DeviceMap:
         #: (slice of the batch, device), in batch order
         self.blocks = sorted(((slice(*index[0].indices(size)), device)
                               for device, index in by_device.items()), key=lambda b: b[0].start)
+        if programs is not None and closure is None:
+            raise ValueError("a program cache needs the closure's fingerprint")
         self._fn = jax.jit(fn)
+        self._programs, self._closure = programs, closure
         self._compiled = None  # {device: jax.stages.Compiled}
         self._pool = None      # one host thread per device, made on the first call
         self.timing = {}       # set by compile()
@@ -59,7 +66,8 @@ class DeviceMap:
         if self._compiled is not None:
             return 0.0
         start = time.perf_counter()
-        lowered = {device: self._fn.lower(*self._on(device, block, batched, shared))
+        fn, program = self._program(batched, shared)
+        lowered = {device: fn.lower(*self._on(device, block, batched, shared))
                    for block, device in self.blocks}
         traced = time.perf_counter()
         with ThreadPoolExecutor(len(lowered)) as pool:
@@ -67,8 +75,25 @@ class DeviceMap:
                                                         lowered.values())))
         done = time.perf_counter()
         #: seconds spent tracing and lowering, and in XLA's compiler (or its persistent cache)
-        self.timing = {"trace_s": traced - start, "compile_s": done - traced}
+        self.timing = {"trace_s": traced - start, "compile_s": done - traced,
+                       "program": program}
         return done - start
+
+    def _program(self, batched, shared):
+        """``(jitted function, how it was obtained)``: ``fn`` itself ("traced") without a
+        program cache; else the exported program, "loaded" from the cache or "exported" to it
+        (traced here on the first device's block; "traced" when it could not be stored)."""
+        if self._programs is None:
+            return self._fn, "traced"
+        block, device = self.blocks[0]
+        args = self._on(device, block, batched, shared)
+        key = self._programs.key(self._closure, args)
+        exported = self._programs.load(key)
+        how = "loaded"
+        if exported is None:
+            exported = jax.export.export(self._fn)(*args)
+            how = "traced" if self._programs.save(key, exported) else "exported"
+        return jax.jit(exported.call), how
 
     def __call__(self, batched, *shared) -> list:
         """Run every device's block; returns the per-device outputs in batch order (device

@@ -20,6 +20,7 @@ import numpy as np
 from jax.sharding import Mesh
 
 from eabs_jax.batch.devices import DeviceMap, gather, local_mesh
+from eabs_jax.batch.program_cache import fingerprint
 from eabs_jax.batch.sampling import RunSample, SampleSpace, run_params, run_scenario, sample_run
 from eabs_jax.closed_loop.config import LoopConfig
 from eabs_jax.closed_loop.metrics import RunMetrics
@@ -73,12 +74,15 @@ class ChunkRunner:
         ``PRESET_NAMES`` order; unused rows may repeat another preset's gains);
       config: static loop options (``record_every`` forced to 0); dt, n_steps: the horizon;
       chunk_size: runs per chunk (rounded up to a multiple of devices x lane width);
-      mesh: a 1-D mesh (default: all local devices).
+      mesh: a 1-D mesh (default: all local devices);
+      programs: a :class:`eabs_jax.batch.program_cache.ProgramCache` (None: trace in every
+        process), keyed by everything the chunk program closes over (the arguments above
+        except the gains, which are an argument of the program).
     """
 
     def __init__(self, space: SampleSpace, base: Params, gains: GainSet, config: LoopConfig,
                  dt: float, n_steps: int, chunk_size: int, mesh: Mesh | None = None,
-                 lane_width: int = 128, reference_bandwidth: float = 30.0):
+                 lane_width: int = 128, reference_bandwidth: float = 30.0, programs=None):
         self.mesh = mesh if mesh is not None else local_mesh()
         if lane_width < 1:
             raise ValueError(f"lane_width must be >= 1, got {lane_width}")
@@ -103,8 +107,12 @@ class ChunkRunner:
                               lanes)
             return jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), out)
 
-        self._devices = DeviceMap(local, self.mesh, self.chunk_size)
+        closure = None if programs is None else fingerprint(
+            "ChunkRunner", space, base, config, float(dt), int(n_steps), lane_width,
+            float(reference_bandwidth))
+        self._devices = DeviceMap(local, self.mesh, self.chunk_size, programs, closure)
         self._gains = gains
+        self.programs = programs
 
     def _arguments(self, padded, key0, evaluation: Evaluation, fault_free: bool):
         # fixed dtypes (no weak types): every chunk matches the compiled signature
@@ -114,7 +122,8 @@ class ChunkRunner:
 
     def compile(self, key0, evaluation: Evaluation) -> dict:
         """Compile the chunk program now (the first :meth:`run` would); returns its timing,
-        ``{"trace_s", "compile_s"}`` (empty when it was already compiled).  Calibration and
+        ``{"trace_s", "compile_s", "program"}`` (empty when it was already compiled;
+        ``program``: "traced", "exported" or "loaded", see :class:`DeviceMap`).  Calibration and
         study runs share the program (``fault_free`` and the thresholds are arguments)."""
         if self._devices.compile(*self._arguments(np.zeros(self.chunk_size, np.int64), key0,
                                                   evaluation, False)) == 0.0:

@@ -22,7 +22,7 @@ case "${1:-}" in
       --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 \
       --platform manylinux2014_x86_64 -d .gpu/wheels cvxpy==1.9.4 clarabel==0.11.1 \
       osqp==1.1.3 qdldl==0.1.9.post1 highspy==1.16.1 sparsediffpy==0.10.0 cffi==2.1.1 \
-      pycparser==3.12
+      pycparser==3.12 flatbuffers==26.12.11
     EABS_CACHE_DIR=.gpu/gains python3 -c "
 from studies.montecarlo.study import load_study
 from studies.montecarlo.study_gains import study_gains

@@ -113,15 +113,17 @@ def make_runner(study: Study, gains, options: RunOptions) -> ChunkRunner:
     per_process = -(-study.n // options.process_count)
     size = options.chunk_size or study.chunk_size or chunk_size_for(
         options.memory_mb or study.memory_mb, study.loop, unit, per_process)
+    from studies.compilation_cache import program_cache
+
     return ChunkRunner(study.space, study.base_params("dry"), gains.stack, study.loop,
                        study.dt, study.n_steps, size, mesh, study.lane_width,
-                       study.reference_bandwidth)
+                       study.reference_bandwidth, programs=program_cache())
 
 
 def compile_loop(study: Study, runner: ChunkRunner, progress: bool) -> dict:
     """Compile the study's chunk program once (calibration and runs share it) and print the
-    time it took: tracing and lowering, then XLA (or a load from the persistent compilation
-    cache, when one is set)."""
+    time it took: tracing and lowering (or a load of the traced program from the program
+    cache), then XLA (or a load from the persistent compilation cache, when one is set)."""
     from studies.progress import note, stage
 
     cache = jax.config.jax_compilation_cache_dir
@@ -129,11 +131,15 @@ def compile_loop(study: Study, runner: ChunkRunner, progress: bool) -> dict:
     with stage("compiling the loop", enabled=progress):
         timing = runner.compile(base_key(study.seed), evaluation)
     if timing:
-        timing = {**timing, "cache": cache}
+        programs = runner.programs
+        timing = {**timing, "cache": cache,
+                  "programs": None if programs is None else str(programs.directory)}
+        where = {"exported": "exported to", "loaded": "loaded from"}.get(timing["program"])
+        program = f"; traced program {where} {programs.directory}" if where else ""
         note(f"loop compiled: tracing {timing['trace_s']:.1f} s, XLA compile "
              f"{timing['compile_s']:.1f} s ("
-             + (f"persistent cache {cache}" if cache else "no persistent cache") + ")",
-             progress)
+             + (f"persistent cache {cache}" if cache else "no persistent cache") + program
+             + ")", progress)
     return timing
 
 

@@ -157,7 +157,7 @@ def run_landing_tuning(config, out: Path, log=print) -> dict:
     from eabs_jax.tuning import tune_evaluation
     from studies.montecarlo.driver import RunOptions, make_runner, thresholds_for
     from studies.montecarlo.study_gains import study_gains
-    from studies.tuning.driver import plot_history
+    from studies.tuning.history_plot import plot_history
 
     study, s, g, opt = config.landings, config.study, config.guard, config.optimizer
     out = Path(out)
