@@ -182,6 +182,14 @@ def stage(desc: str, total: int | None = None, unit: str = "step",
         s.close()
 
 
+def status(text: str) -> None:
+    """Set what the command's plain-line ticker repeats while nothing else is printed (the
+    current phase of a command without counted stages)."""
+    ticker = _CURRENT[-1] if _CURRENT else None
+    if ticker is not None:
+        ticker.set(text)
+
+
 def note(text: str, enabled: bool = True) -> None:
     """One line of information on stderr (through the command's plain-line ticker, stamped
     with its clock, when there is one)."""

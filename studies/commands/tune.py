@@ -28,10 +28,16 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from studies.tuning import load_config, run_tuning
 
-    from studies.progress import wrote
+    from studies.progress import status, wrote
+
+    def log(text: str) -> None:
+        """Print a line of the tuning log; the progress ticker repeats its first 90
+        characters while the next step runs."""
+        print(text, flush=True)
+        status(text.strip().splitlines()[0][:90] if text.strip() else "tuning")
 
     config = load_config(args.config)      # ValueError before any long work
-    run_tuning(config, args.out)
+    run_tuning(config, args.out, log=log)
     wrote([args.out / n for n in ("tuned.json", "heldout.json", "loss_history.png", "gains.npz")
            if (args.out / n).exists()])
     return 0
