@@ -226,4 +226,18 @@ MUTATIONS = [
                  "            if False and cfg.sensor_suspect:")],
          tests=["tests/test_robust_options.py::test_suspect_sensor_release_keeps_a_stuck_"
                 "sensors_hidden_wheel_rolling"]),
+    dict(name="program cache keyed without the loop options",
+         defect="a study whose loop options changed loads the program traced for the old ones",
+         edits=[("eabs_jax/batch/runner.py",
+                 '"ChunkRunner", space, base, config, float(dt)',
+                 '"ChunkRunner", space, base, float(dt)')],
+         tests=["tests/test_batch.py::test_program_cache_key_follows_the_closure_and_bad_files_"
+                "are_misses"]),
+    dict(name="program cache reads a corrupt file as a program",
+         defect="an unreadable cache file raises instead of counting as a miss",
+         edits=[("eabs_jax/batch/program_cache.py",
+                 "        except Exception:    # absent, partial or from another environment: trace again\n            return None",
+                 "        except FileNotFoundError:\n            return None")],
+         tests=["tests/test_batch.py::test_program_cache_key_follows_the_closure_and_bad_files_"
+                "are_misses"]),
 ]
