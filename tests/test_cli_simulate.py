@@ -9,8 +9,9 @@ from studies.landing import ROBUST_THRESHOLDS
 
 
 def test_closed_loop_simulate_writes_figure_json_and_metrics(tmp_path, capsys):
+    """The paper's loop (``--loop paper``), thresholds calibrated on fault-free runs."""
     out = tmp_path / "sim"
-    argv = ["simulate", "--sensor-fault", "stuck@1.5", "--actuator-fault", "loe:0.3@2",
+    argv = ["simulate", "--loop", "paper", "--sensor-fault", "stuck@1.5", "--actuator-fault", "loe:0.3@2",
             "--t-final", "3", "--calibration-runs", "2", "--v0", "40", "--out", str(out)]
     assert main(argv) == 0
     captured = capsys.readouterr()
@@ -53,16 +54,22 @@ def test_simulate_bad_input_names_the_option(argv, field, capsys, tmp_path):
 
 
 def test_robust_loop_simulate_on_a_friction_step(tmp_path, capsys):
-    """``--loop robust`` flies the robustness study's loop with its thresholds; a 30 % friction
+    """The default loop, ``--loop robust``, flies the robustness study's loop with its
+    thresholds and its slip target (0.8 x the reported curve's peak slip); a 30 % friction
     drop mid-landing is learnt (the scale moves towards 0.7) without an alarm or a lock."""
+    from eabs_jax.params import make_params
+    from eabs_jax.tyre import peak_slip
+
     out = tmp_path / "robust"
-    argv = ["simulate", "--loop", "robust", "--friction-step", "0.7@2.5", "--t-final", "4",
+    argv = ["simulate", "--friction-step", "0.7@2.5", "--t-final", "4",
             "--v0", "50", "--out", str(out)]
     assert main(argv) == 0
     printed = capsys.readouterr().out
     summary = json.loads((out / "simulate.json").read_text())
     m = summary["metrics"]
     assert summary["loop"] == "robust" and summary["friction_step"] == "0.7@2.5"
+    auto = 0.8 * float(peak_slip(make_params().nominal))
+    assert summary["options"]["target"] == pytest.approx(auto)
     assert summary["thresholds_source"] == "robustness study"
     assert (m["J1_threshold"], m["J2_threshold"]) == ROBUST_THRESHOLDS
     assert not m["sensor_alarm"] and not m["actuator_alarm"] and not m["lockup"]

@@ -15,27 +15,31 @@ Fly one landing and plot it.
 Closed loop (default): the nonlinear plant with Observers 1-2, residual evaluation and the
 fault-tolerant tracking controller (docs/method.md sections 3-4), on a chosen true runway
 (preset, B/D-scaled, or the Burckhardt surface burckhardt_dry), a reported runway (the curve
-observers and controller use), mass, initial speed and faults per channel. Thresholds are
+observers and controller use), mass, initial speed and faults per channel.
+
+--loop robust (the default): the runway-robust loop of the committed robustness study
+(docs/method.md section 3a: friction estimate, momentum wheel speed and residual, anti-lock
+guard, sensor fallback, peak-slip search; gains over the friction box mu_m in [mu_L, 1.3] and
+the masses 4500-6500 kg; lambda* = 0.8 x the reported curve's peak slip; alarms from 2 s),
+with that study's thresholds J1_th = 3.173, J2_th = 1.145 unless --thresholds is given.
+--loop paper: the paper's design (observers and controller on the reported curve, gains
+synthesised for the reported runway and mass, lambda* = 0.1, alarms from 1 s), thresholds
 calibrated on fault-free runs with other noise seeds (sup x --margin) unless --thresholds is
-given. Gains are synthesised for the reported runway and mass (or taken from the gains cache
-or --gains).
+given. Gains come from the gains cache, a synthesis, or --gains.
 
 Writes DIR/simulate.png (speeds, slip with lambda* and the lock-up line, clamp force,
 current, J1/J2 with thresholds, fault estimates against the true faults; fault windows
 shaded, alarms marked) and DIR/simulate.json (options and metrics), and prints the metrics
 with units.
 
---loop robust: the runway-robust loop of the committed robustness study (docs/method.md
-section 3a: friction estimate, momentum wheel speed and residual, anti-lock guard, sensor
-fallback; gains over the friction box mu_m in [mu_L, 1.3] and its masses; alarms from 2 s), with that study's
-thresholds J1_th = 3.173, J2_th = 1.145 unless --thresholds is given.
 --friction-step SCALE@T: from T seconds on the true runway returns SCALE times its friction at
 every slip (a wet patch: 0.7@5); the reported runway stays.
 
 Examples:
   eabs simulate --sensor-fault stuck@6 --actuator-fault loe:0.3@8 --out out/sim
   eabs simulate --runway wet --nominal dry --mass 5500 --no-ftc --out out/sim_wet
-  eabs simulate --loop robust --runway dry --D-scale 0.8 --friction-step 0.7@5 --out out/robust
+  eabs simulate --runway dry --D-scale 0.8 --friction-step 0.7@5 --out out/robust
+  eabs simulate --loop paper --sensor-fault stuck@6 --actuator-fault loe:0.3@8 --out out/paper
   eabs simulate --open-loop --current 8 --out out/open
 
 --open-loop: constant motor current from x(0) = [v0, w0, Pa0, wm0], no controller, until
@@ -74,19 +78,21 @@ def register(subparsers) -> None:
     parser.add_argument("--gains", type=Path, default=None,
                         help="gains file from eabs synth (default: synthesised for the reported "
                              "runway and mass, or from the gains cache)")
-    parser.add_argument("--loop", default="paper", choices=LOOPS,
-                        help="the paper's loop or the runway-robust loop (see below)")
+    parser.add_argument("--loop", default="robust", choices=LOOPS,
+                        help="the runway-robust loop or the paper's loop (see below)")
     parser.add_argument("--friction-step", default=None, metavar="SCALE@T",
                         help="true friction x SCALE from T s on (e.g. 0.7@5; default: none)")
     parser.add_argument("--scheme", default=None, choices=("estimate", "paper"),
                         help="isolation scheme of the paper loop: J1/J2 on the fault estimates, or "
                              "on the output residuals of Observers 1/2 (default: estimate; "
                              "--loop robust has its own)")
-    parser.add_argument("--target", default="0.1",
+    parser.add_argument("--target", default=None,
                         help="slip reference lambda*, or auto = 0.8 x the peak slip of the "
-                             "reported curve")
+                             "reported curve (default: auto with --loop robust, 0.1 with "
+                             "--loop paper)")
     parser.add_argument("--thresholds", default=None, metavar="J1,J2",
-                        help="fixed thresholds (default: calibrated on fault-free runs)")
+                        help="fixed thresholds (default: the robustness study's with --loop "
+                             "robust, calibrated on fault-free runs with --loop paper)")
     parser.add_argument("--margin", type=float, default=1.5,
                         help="calibrated threshold = sup of fault-free J x margin")
     parser.add_argument("--calibration-runs", type=int, default=4,
@@ -168,6 +174,8 @@ def landing_options(args, p):
     if args.t_final <= start:
         raise ValueError(f"--t-final {args.t_final} s: alarms are evaluated from {start:g} s; "
                          f"use > {start:g}")
+    if args.target is None:
+        args.target = "auto" if args.loop == "robust" else "0.1"
     if args.target == "auto":
         from eabs_jax.tyre import peak_slip
 
