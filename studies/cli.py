@@ -51,6 +51,9 @@ def main(argv: list[str] | None = None) -> int:
 
     quiet = getattr(args, "quiet", False) or getattr(args, "no_progress", False)
     try:
+        from studies.compilation_cache import check_cache_folders
+
+        check_cache_folders()
         check_args(args)  # every command's inputs, before any long work
         with progress.command(args.command, enabled=not quiet):
             return int(args.func(args) or 0)

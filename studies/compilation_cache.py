@@ -51,6 +51,21 @@ def program_cache():
     return ProgramCache(Path(xla) / "eabs-programs") if xla else None
 
 
+#: Environment variables that name a cache folder of the command line.
+CACHE_FOLDER_VARIABLES = ("EABS_CACHE_DIR", "EABS_XLA_CACHE_DIR", "EABS_PROGRAM_CACHE_DIR",
+                          "JAX_COMPILATION_CACHE_DIR")
+
+
+def check_cache_folders() -> None:
+    """ValueError naming the variable when a cache folder variable names something that
+    exists and is not a folder (checked before any command runs)."""
+    for name in CACHE_FOLDER_VARIABLES:
+        value = os.environ.get(name)
+        if value and not _off(value) and Path(value).exists() and not Path(value).is_dir():
+            raise ValueError(f"{name}={value!r} names a file, not a folder: point it at a "
+                             f"folder (created if missing) or set {name}=off")
+
+
 def enable_compilation_cache(min_compile_seconds: float = 1.0) -> Path | None:
     """Switch JAX's persistent compilation cache on at :func:`compilation_cache_dir` for the
     programs that take at least ``min_compile_seconds`` to compile; returns the folder."""

@@ -610,3 +610,19 @@ def test_hostile_input_refused(base, case, capsys, tmp_path):
     after = {entry for entry in _snapshot(base) if not entry[0].startswith("cases")}
     assert after == {entry for entry in before if not entry[0].startswith("cases")}, \
         "an input file or directory was modified"
+
+
+@pytest.mark.parametrize("variable", ["EABS_CACHE_DIR", "EABS_XLA_CACHE_DIR",
+                                      "EABS_PROGRAM_CACHE_DIR", "JAX_COMPILATION_CACHE_DIR"])
+def test_cache_folder_variable_naming_a_file_refused(variable, monkeypatch, capsys, tmp_path):
+    """A cache-folder environment variable that names a file is refused before any work,
+    naming the variable, exit 2, nothing written."""
+    not_a_folder = tmp_path / "cache.txt"
+    not_a_folder.write_text("a file\n")
+    monkeypatch.setenv(variable, str(not_a_folder))
+    out = tmp_path / "out"
+    code = main(["simulate", "--open-loop", "--t-final", "0.1", "--out", str(out)])
+    message = "".join(capsys.readouterr())
+    assert code == 2, message
+    assert variable in message and "Traceback" not in message
+    assert not out.exists() and not_a_folder.read_text() == "a file\n"
