@@ -192,11 +192,11 @@ MUTATIONS = [
          tests=["tests/test_slip_search.py::test_search_moves_the_slip_towards_the_true_peak_"
                 "in_the_closed_loop"]),
     dict(name="degraded mode without the momentum deceleration release",
-         defect="after a sensor alarm the deceleration release still reads only the (possibly "
+         defect="after a sensor alarm (or while J1 is suspect) the deceleration release reads only the (possibly "
                 "stuck) wheel-speed sensor",
          edits=[("eabs_jax/closed_loop/step.py",
-                 "triggered = triggered | ((state.fallback > 0.0)",
-                 "triggered = triggered | ((state.fallback > 1.0)")],
+                 "triggered = triggered | (suspect & (momentum_deceleration > cfg.guard_deceleration))",
+                 "triggered = triggered | (suspect & (momentum_deceleration > 1e9))")],
          tests=["tests/test_robust_options.py::test_deceleration_guard_keeps_the_wheels_of_the_"
                 "studys_lock_ups_rolling"]),
     dict(name="design polytope without the load/inertia cross corners",
