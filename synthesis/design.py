@@ -74,7 +74,7 @@ def design_gains(params, factorization: str = "paper", design: str = "theorem3",
 
     ``eps`` fixes eps_1 / eps_2 of Theorems 1-2 (default: minimised); ``observer_radius``
     overrides the observer disk; ``options`` go to Theorem 4 (e.g. ``grid``).
-    ``polytope`` (``{"m": (low, high), "c_b": (low, high)}``, Theorems 2-3): one gain set and
+    ``polytope`` (``{"m": (low, high), "c_b": (low, high)}``, Theorems 2-4): one gain set and
     one Lyapunov matrix per LMI for every corner of that box
     (:func:`synthesis.scaling.polytope_model`), so every certificate holds on the whole box.
     """
@@ -84,8 +84,6 @@ def design_gains(params, factorization: str = "paper", design: str = "theorem3",
     if fa_update not in FA_UPDATES:
         raise ValueError(f"unknown fa_update {fa_update!r}; choose one of {sorted(FA_UPDATES)}")
     rho = FA_UPDATES[fa_update]
-    if polytope and design == "theorem4":
-        raise ValueError("polytope: supported for the theorem2 and theorem3 designs only")
     M = polytope_model(params, factorization, polytope)
     parts, times = {}, {}
 

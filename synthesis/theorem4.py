@@ -60,6 +60,12 @@ TRACKED = (1, 2, 3)
 #: ~ 1e2 ... 1e3 in scaled units (README, Theorem 4: which points certify).  theta_2 only scales
 #: the free P_d3 (theta_2 P_d3 is the only way P_d3 enters (31)-(32)): one value suffices.
 DEFAULT_GRID = {"gamma": (1.0,), "theta1": (1e2, 1e3), "theta2": (1.0,)}
+#: On a polytope model (the rule vertices of every corner) the paper factorisation's one-step
+#: solve fails numerically on the nominal eps_4 grid and solves only at a looser eps_4 and
+#: other theta_1 (docs/results/synthesis.md): a wider theta_1 grid and an eps_4 grid started
+#: POLYTOPE_EPS_FACTOR higher.
+POLYTOPE_GRID = {"gamma": (1.0,), "theta1": (3e2, 1e3, 1e4), "theta2": (1.0,)}
+POLYTOPE_EPS_FACTOR = 10.0
 
 
 @dataclass
@@ -166,28 +172,31 @@ def _solve_point(M: ScaledModel, data, gamma, th1, th2, eps4, region_c: Region,
     eps41 = cp.Variable(nonneg=True)
     eps42 = eps4 - eps41
     mu = cp.Variable(nonneg=True)
-    Kb = [cp.Variable((n_u, n_r)) for _ in data]
-    Gb = [cp.Variable((n_e, n_y)) for _ in data]
+    Kb = [cp.Variable((n_u, n_r)) for _ in range(M.n_gains)]   # one gain per rule, also
+    Gb = [cp.Variable((n_e, n_y)) for _ in range(M.n_gains)]   # at every polytope corner
     cons = [Pb >> p_min * np.eye(n_r), P2 >> 1e-3 * np.eye(n_e), P3 >> 1e-3 * np.eye(n_fa),
             eps42 >= 0]
     V0, _ = fixed_subspace([d.At for d in data], data[0].Ct)
-    for d, K, G in zip(data, Kb, Gb):
+    for q, d in enumerate(data):
+        K, G = Kb[M.rule_of(q)], Gb[M.rule_of(q)]
         L1 = lmi1_reduced(d, Pb, K, y_v, P3, gamma, th1, th2, eps41)
         L2 = lmi2_reduced(d, P2, G, P3, Pb, y_v, gamma, th1, th2, eps41, eps42)
         cons += [L1 << -delta * np.eye(L1.shape[0]), L2 << -delta * np.eye(L2.shape[0])]
         A_rr, _, B_r, _ = reduced_blocks(d)
         cons += dual_region(Pb, A_rr @ Pb + B_r @ K, region_c, delta)
         cons += primal_region(P2, P2 @ d.At - G @ d.Ct, region_o, delta, V0)
-        cons.append(gain_bound(K, Pb, mu))
+        if q < M.n_gains:                       # each rule's gain once
+            cons.append(gain_bound(K, Pb, mu))
     problem = cp.Problem(cp.Minimize(mu), cons)
     info = solve(problem, NAME, raise_on_fail=False, fallback=False)
     if problem.status not in ("optimal", "optimal_inaccurate"):
         return None, info
     Pbv = np.asarray(Pb.value)
-    K_r = np.stack([np.asarray(K.value) @ np.linalg.inv(Pbv) for K in Kb])
+    rules = [M.rule_of(q) for q in range(len(data))]      # per vertex, for the certificate
+    K_r = np.stack([np.asarray(Kb[r].value) @ np.linalg.inv(Pbv) for r in rules])
     K_s = np.concatenate([np.zeros((len(data), n_u, 1)), K_r], axis=2)
     P2v = np.asarray(P2.value)
-    Gamma = np.stack([np.linalg.solve(P2v, G.value) for G in Gb])
+    Gamma = np.stack([np.linalg.solve(P2v, Gb[r].value) for r in rules])
     e41 = float(eps41.value)
     solution = dict(Pb=Pbv, y_v=float(y_v.value), P2=P2v, P3=np.atleast_2d(P3.value), K_s=K_s,
                     Gamma=Gamma, eps41=e41, eps42=float(eps4) - e41, gain_bound=float(mu.value))
@@ -405,11 +414,18 @@ def solve_theorem4(M: ScaledModel, rho: float = 1.0, grid: dict | None = None,
     shows that Theorem 4's conditions hold at the reference gains, which are then returned
     (``mode`` says which).  Raises ``SynthesisError`` (``outcome`` "infeasible" or
     "unsolved", the grid table in ``details``) when nothing certifies.
+
+    On a polytope model (:func:`synthesis.scaling.polytope_model`) (31)-(32) are posed at the
+    rule vertices of every corner with one gain per rule and one set of Lyapunov matrices,
+    so the certificate holds on the whole box.
     """
 
-    grid = DEFAULT_GRID if grid is None else grid
+    polytope = M.n_gains != M.n_rules
+    if grid is None:
+        grid = POLYTOPE_GRID if polytope else DEFAULT_GRID
     if eps_grid is None:
-        eps_grid = tuple(EPS_START[M.factorization] / EPS_STEP**k for k in range(EPS_TRIES))
+        start = EPS_START[M.factorization] * (POLYTOPE_EPS_FACTOR if polytope else 1.0)
+        eps_grid = tuple(start / EPS_STEP**k for k in range(EPS_TRIES))
     data = [thm4_data(M, q, rho, TRACKED) for q in range(M.n_rules)]
     region_c = default_controller_region(M.A) if region_c is None else region_c
     region_o = joint_region(M, observer_region(M)) if region_o is None else region_o
@@ -421,8 +437,9 @@ def solve_theorem4(M: ScaledModel, rho: float = 1.0, grid: dict | None = None,
         tuple(eps_grid))
     if best is None and reference is not None:
         K_si, W_si, V_si = reference()
-        K_s = scale_controller(M.scaling, K_si)
-        Gamma = np.concatenate(scale_observer(M.scaling, W_si, V_si), axis=1)
+        rules = [M.rule_of(q) for q in range(M.n_rules)]    # the rule gains at every vertex
+        K_s = scale_controller(M.scaling, K_si)[rules]
+        Gamma = np.concatenate(scale_observer(M.scaling, W_si, V_si), axis=1)[rules]
         best = _grid_pass(M, data, points, AT_REFERENCE, lambda g, t1, t2, e: solve_at_gains(
             data, K_s, Gamma, g, t1, t2), region_c, region_o, table)
     if best is None:
@@ -435,9 +452,11 @@ def solve_theorem4(M: ScaledModel, rho: float = 1.0, grid: dict | None = None,
         raise SynthesisError(NAME, f"{verdict}; grid (mode, gamma, theta1, theta2, eps4, "
                                    f"status): {points}", outcome=outcome, details=table)
     row, sol, spectra = best
-    W_s, V_s = sol["Gamma"][:, :M.S.shape[0]], sol["Gamma"][:, M.S.shape[0]:]
+    # vertices 0 .. n_gains - 1 carry the rule gains (vertex q uses rule q % n_gains)
+    Gamma, K_s = sol["Gamma"][:M.n_gains], sol["K_s"][:M.n_gains]
+    W_s, V_s = Gamma[:, :M.S.shape[0]], Gamma[:, M.S.shape[0]:]
     W, V = unscale_observer(M.scaling, W_s, V_s)
-    return Theorem4Result(unscale_controller(M.scaling, sol["K_s"]), W, V,
+    return Theorem4Result(unscale_controller(M.scaling, K_s), W, V,
                           {"gamma": row["gamma"], "theta1": row["theta1"],
                            "theta2": row["theta2"], "eps41": sol["eps41"],
                            "eps42": sol["eps42"], "mode": row["mode"],

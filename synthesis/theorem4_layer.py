@@ -70,6 +70,9 @@ class Theorem4SDP(RegularisedObserverSDP):
     n_theta = len(SCALARS4)
 
     def __init__(self, M: ScaledModel, spec: Theorem4Spec = Theorem4Spec()):
+        if M.n_gains != M.n_rules:
+            raise ValueError("the differentiable Theorem 4 layer takes a model with one gain "
+                             "per vertex, not a polytope model")
         self.M, self.spec = M, spec
         self.data = [thm4_data(M, q, spec.rho, TRACKED) for q in range(M.n_rules)]
         base_c = default_controller_region(M.A)

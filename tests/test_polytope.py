@@ -82,3 +82,46 @@ def test_polytope_design_holds_at_every_mass_of_its_box_where_the_nominal_design
     left = batch_certificate(lmis_of(nominal, M), p, sc, "paper", masses, theta0)
     assert not left.per_lmi[:, 2].all()
     assert left.per_lmi[10, 2]          # it holds at its own design mass, 5000 kg
+
+
+def test_theorem4_polytope_design_is_certified_at_every_corner_and_holds_inside_the_box():
+    """Theorem 4 over the mass box: (31)-(32) posed at the 8 rule vertices of each of the 4
+    corners with one gain per rule, solved in one step and certified at all 32 vertices; at a
+    mass inside the box that no corner carries, (40)-(41) at those fixed gains are feasible and
+    pass the independent certificate."""
+    from eabs_jax.params import make_params
+    from synthesis.design import design_gains
+    from synthesis.lmi_blocks import thm4_data
+    from synthesis.region import Region
+    from synthesis.scaling import polytope_model, scale_controller, scale_observer
+    from synthesis.theorem4 import TRACKED, certify_theorem4, solve_at_gains
+
+    p = make_params(mu_U=1.3)
+    one_point = {"gamma": (1.0,), "theta1": (300.0,), "theta2": (1.0,)}  # of POLYTOPE_GRID
+    result = design_gains(p, "paper", "theorem4", polytope={"m": (LOW, HIGH)}, grid=one_point,
+                          eps_grid=(1e9,))
+    t4 = result.parts["theorem4"]
+    assert t4.outcome == "solved" and t4.scalars["mode"] == "one-step", t4.grid
+    assert t4.lmi_margin > 0 and len(t4.spectra["controller"]) == 32
+    assert result.polytope == {"m": (LOW, HIGH)} and result.gains.K.shape == (8, 1, 4)
+    # the certified spectra are those of the returned rule gains at every corner's vertices
+    box = polytope_model(p, "paper", {"m": (LOW, HIGH)})
+    K_box = scale_controller(box.scaling, np.asarray(result.gains.K))
+    for q in range(box.n_rules):
+        d = thm4_data(box, q, result.gains.rho, TRACKED)
+        own = np.sort_complex(np.linalg.eigvals(d.A + d.B @ K_box[box.rule_of(q)]))
+        np.testing.assert_allclose(own, np.sort_complex(t4.spectra["controller"][q]),
+                                   rtol=1e-6, atol=1e-9)
+    inside = polytope_model(p, "paper", {"m": (5730.0, 5730.0)})
+    rules = [inside.rule_of(q) for q in range(inside.n_rules)]
+    g = result.gains
+    K_s = scale_controller(inside.scaling, np.asarray(g.K))[rules]
+    Gamma = np.concatenate(scale_observer(inside.scaling, np.asarray(g.W2), np.asarray(g.V2)),
+                           axis=1)[rules]
+    data = [thm4_data(inside, q, g.rho, TRACKED) for q in range(inside.n_rules)]
+    sol, info = solve_at_gains(data, K_s, Gamma, 1.0, 300.0, 1.0)
+    assert sol is not None, info.status
+    everywhere = Region(None, 0.0)      # the pole regions are not re-checked here
+    margin, _, failures = certify_theorem4(inside, data, sol, 1.0, 300.0, 1.0, everywhere,
+                                           everywhere)
+    assert not failures and margin > 0, failures

@@ -337,8 +337,8 @@ def _gains(table, base_dir) -> GainsSpec:
     if len(given) != 1:
         raise ValueError(f"[gains]: give exactly one of file, files, design (got {given})")
     if "polytope" in table and "design" not in table:
-        raise ValueError("[gains].polytope needs design = 'theorem3' (or 'theorem2'): a "
-                         "gains file carries the box it was designed over")
+        raise ValueError("[gains].polytope needs design = 'theorem2', 'theorem3' or "
+                         "'theorem4': a gains file carries the box it was designed over")
     if "design" in table:
         for key in ("design", "fa_update"):
             if key in table and not isinstance(table[key], str):
@@ -368,9 +368,9 @@ def _polytope(table, design: str) -> tuple:
     if not isinstance(table, dict):
         raise ValueError("[gains].polytope must be a table { m = [low, high], c_b = [low, high] }")
     check_keys(table, POLYTOPE_FIELDS, "[gains].polytope")
-    if design not in ("theorem2", "theorem3"):
-        raise ValueError(f"[gains].polytope: supported for design = 'theorem2' or 'theorem3', "
-                         f"not {design!r}")
+    if design not in ("theorem2", "theorem3", "theorem4"):
+        raise ValueError(f"[gains].polytope: supported for design = 'theorem2', 'theorem3' or "
+                         f"'theorem4', not {design!r}")
     out = []
     for name in POLYTOPE_FIELDS:
         if name not in table:

@@ -240,4 +240,20 @@ MUTATIONS = [
                  "        except FileNotFoundError:\n            return None")],
          tests=["tests/test_batch.py::test_program_cache_key_follows_the_closure_and_bad_files_"
                 "are_misses"]),
+    dict(name="Theorem 4 on a polytope with one gain per vertex",
+         defect="each corner's vertices get their own gains, so the 8 rule gains returned are "
+                "certified at the first corner only",
+         edits=[("synthesis/theorem4.py", "K, G = Kb[M.rule_of(q)], Gb[M.rule_of(q)]",
+                 "K, G = Kb[q % len(Kb)], Gb[q % len(Gb)]"),
+                ("synthesis/theorem4.py",
+                 "Kb = [cp.Variable((n_u, n_r)) for _ in range(M.n_gains)]",
+                 "Kb = [cp.Variable((n_u, n_r)) for _ in range(M.n_rules)]"),
+                ("synthesis/theorem4.py",
+                 "Gb = [cp.Variable((n_e, n_y)) for _ in range(M.n_gains)]",
+                 "Gb = [cp.Variable((n_e, n_y)) for _ in range(M.n_rules)]"),
+                ("synthesis/theorem4.py",
+                 "rules = [M.rule_of(q) for q in range(len(data))]",
+                 "rules = list(range(len(data)))")],
+         tests=["tests/test_polytope.py::test_theorem4_polytope_design_is_certified_at_every_"
+                "corner_and_holds_inside_the_box"]),
 ]
