@@ -192,11 +192,10 @@ def _solve_point(M: ScaledModel, data, gamma, th1, th2, eps4, region_c: Region,
     if problem.status not in ("optimal", "optimal_inaccurate"):
         return None, info
     Pbv = np.asarray(Pb.value)
-    rules = [M.rule_of(q) for q in range(len(data))]      # per vertex, for the certificate
-    K_r = np.stack([np.asarray(Kb[r].value) @ np.linalg.inv(Pbv) for r in rules])
-    K_s = np.concatenate([np.zeros((len(data), n_u, 1)), K_r], axis=2)
+    K_r = np.stack([np.asarray(K.value) @ np.linalg.inv(Pbv) for K in Kb])
+    K_s = np.concatenate([np.zeros((len(Kb), n_u, 1)), K_r], axis=2)
     P2v = np.asarray(P2.value)
-    Gamma = np.stack([np.linalg.solve(P2v, Gb[r].value) for r in rules])
+    Gamma = np.stack([np.linalg.solve(P2v, G.value) for G in Gb])
     e41 = float(eps41.value)
     solution = dict(Pb=Pbv, y_v=float(y_v.value), P2=P2v, P3=np.atleast_2d(P3.value), K_s=K_s,
                     Gamma=Gamma, eps41=e41, eps42=float(eps4) - e41, gain_bound=float(mu.value))
@@ -235,8 +234,9 @@ def theta2_reduced(d: Thm4Data, P2, Gamma, P3, P1, y_v, gamma, th1, th2, eps41, 
 
 def solve_at_gains(data, K_s, Gamma, gamma, th1, th2, delta: float = 1e-3,
                    p_min: float = 1.0):
-    """Theta_1, Theta_2 of (40)-(41) at *fixed* gains (scaled ``K_s``, ``Gamma``): an LMI in
-    ``P_d1, P_d2, P_d3, y_v, eps_41, eps_42`` (``P >= p_min I``).
+    """Theta_1, Theta_2 of (40)-(41) at *fixed* gains (scaled ``K_s``, ``Gamma``, one per
+    rule: vertex ``q`` uses ``q % len(K_s)``): an LMI in ``P_d1, P_d2, P_d3, y_v, eps_41,
+    eps_42`` (``P >= p_min I``).
 
     A point found here satisfies (31)-(32) by the same congruence and Schur complements, so
     it shows that Theorem 4's conditions are feasible at known gains (e.g. the two-step
@@ -257,9 +257,10 @@ def solve_at_gains(data, K_s, Gamma, gamma, th1, th2, delta: float = 1e-3,
     P3 = cp.Variable((n_fa, n_fa), symmetric=True)
     y_v, eps41, eps42 = (cp.Variable(nonneg=True) for _ in range(3))
     cons = [P1 >> p_min * np.eye(n_r), P2 >> p_min * np.eye(n_e), P3 >> p_min * np.eye(n_fa)]
-    for q, d in enumerate(data):
-        T1 = theta1_reduced(d, P1, K_s[q][:, 1:], y_v, P3, gamma, th1, th2, eps41)
-        T2 = theta2_reduced(d, P2, Gamma[q], P3, P1, y_v, gamma, th1, th2, eps41, eps42)
+    for q, d in enumerate(data):                 # vertex q uses rule gain q % len(K_s)
+        r = q % len(K_s)
+        T1 = theta1_reduced(d, P1, K_s[r][:, 1:], y_v, P3, gamma, th1, th2, eps41)
+        T2 = theta2_reduced(d, P2, Gamma[r], P3, P1, y_v, gamma, th1, th2, eps41, eps42)
         cons += [T1 << -delta * np.eye(T1.shape[0]), T2 << -delta * np.eye(T2.shape[0])]
     attempts, t0 = [], time.perf_counter()
     for how, objective in (("minimised", eps41 + eps42), ("free (feasibility)", 0)):
@@ -290,7 +291,8 @@ def certify_theorem4(M: ScaledModel, data, sol, gamma, th1, th2, region_c, regio
         failures.append("y_v is not positive")
     _, lambdas = fixed_subspace([d.At for d in data], data[0].Ct)
     for q, d in enumerate(data):
-        K_r, G = sol["K_s"][q][:, 1:], sol["Gamma"][q]
+        K_s, G = sol["K_s"][M.rule_of(q)], sol["Gamma"][M.rule_of(q)]
+        K_r = K_s[:, 1:]
         t1 = theta1_reduced(d, P1, K_r, sol["y_v"], sol["P3"], gamma, th1, th2, sol["eps41"])
         t2 = theta2_reduced(d, sol["P2"], G, sol["P3"], P1, sol["y_v"], gamma, th1, th2,
                             sol["eps41"], sol["eps42"])
@@ -299,7 +301,7 @@ def certify_theorem4(M: ScaledModel, data, sol, gamma, th1, th2, region_c, regio
             worst = max(worst, top)
             if top > -margin:
                 failures.append(f"vertex {q}, {block}: largest eigenvalue {top:.3g} > -{margin:g}")
-        lam_c = np.linalg.eigvals(d.A + d.B @ sol["K_s"][q])
+        lam_c = np.linalg.eigvals(d.A + d.B @ K_s)
         lam_o = np.linalg.eigvals(d.At - G @ d.Ct)
         spectra["controller"].append(lam_c)
         spectra["observer"].append(lam_o)
@@ -437,9 +439,8 @@ def solve_theorem4(M: ScaledModel, rho: float = 1.0, grid: dict | None = None,
         tuple(eps_grid))
     if best is None and reference is not None:
         K_si, W_si, V_si = reference()
-        rules = [M.rule_of(q) for q in range(M.n_rules)]    # the rule gains at every vertex
-        K_s = scale_controller(M.scaling, K_si)[rules]
-        Gamma = np.concatenate(scale_observer(M.scaling, W_si, V_si), axis=1)[rules]
+        K_s = scale_controller(M.scaling, K_si)
+        Gamma = np.concatenate(scale_observer(M.scaling, W_si, V_si), axis=1)
         best = _grid_pass(M, data, points, AT_REFERENCE, lambda g, t1, t2, e: solve_at_gains(
             data, K_s, Gamma, g, t1, t2), region_c, region_o, table)
     if best is None:
@@ -452,11 +453,9 @@ def solve_theorem4(M: ScaledModel, rho: float = 1.0, grid: dict | None = None,
         raise SynthesisError(NAME, f"{verdict}; grid (mode, gamma, theta1, theta2, eps4, "
                                    f"status): {points}", outcome=outcome, details=table)
     row, sol, spectra = best
-    # vertices 0 .. n_gains - 1 carry the rule gains (vertex q uses rule q % n_gains)
-    Gamma, K_s = sol["Gamma"][:M.n_gains], sol["K_s"][:M.n_gains]
-    W_s, V_s = Gamma[:, :M.S.shape[0]], Gamma[:, M.S.shape[0]:]
+    W_s, V_s = sol["Gamma"][:, :M.S.shape[0]], sol["Gamma"][:, M.S.shape[0]:]
     W, V = unscale_observer(M.scaling, W_s, V_s)
-    return Theorem4Result(unscale_controller(M.scaling, K_s), W, V,
+    return Theorem4Result(unscale_controller(M.scaling, sol["K_s"]), W, V,
                           {"gamma": row["gamma"], "theta1": row["theta1"],
                            "theta2": row["theta2"], "eps41": sol["eps41"],
                            "eps42": sol["eps42"], "mode": row["mode"],

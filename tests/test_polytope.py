@@ -113,11 +113,10 @@ def test_theorem4_polytope_design_is_certified_at_every_corner_and_holds_inside_
         np.testing.assert_allclose(own, np.sort_complex(t4.spectra["controller"][q]),
                                    rtol=1e-6, atol=1e-9)
     inside = polytope_model(p, "paper", {"m": (5730.0, 5730.0)})
-    rules = [inside.rule_of(q) for q in range(inside.n_rules)]
     g = result.gains
-    K_s = scale_controller(inside.scaling, np.asarray(g.K))[rules]
+    K_s = scale_controller(inside.scaling, np.asarray(g.K))
     Gamma = np.concatenate(scale_observer(inside.scaling, np.asarray(g.W2), np.asarray(g.V2)),
-                           axis=1)[rules]
+                           axis=1)
     data = [thm4_data(inside, q, g.rho, TRACKED) for q in range(inside.n_rules)]
     sol, info = solve_at_gains(data, K_s, Gamma, 1.0, 300.0, 1.0)
     assert sol is not None, info.status

@@ -241,8 +241,8 @@ MUTATIONS = [
          tests=["tests/test_batch.py::test_program_cache_key_follows_the_closure_and_bad_files_"
                 "are_misses"]),
     dict(name="Theorem 4 on a polytope with one gain per vertex",
-         defect="each corner's vertices get their own gains, so the 8 rule gains returned are "
-                "certified at the first corner only",
+         defect="each corner's vertices get their own gains: the design returns one gain "
+                "set per vertex instead of the 8 rule gains certified at every corner",
          edits=[("synthesis/theorem4.py", "K, G = Kb[M.rule_of(q)], Gb[M.rule_of(q)]",
                  "K, G = Kb[q % len(Kb)], Gb[q % len(Gb)]"),
                 ("synthesis/theorem4.py",
@@ -250,10 +250,7 @@ MUTATIONS = [
                  "Kb = [cp.Variable((n_u, n_r)) for _ in range(M.n_rules)]"),
                 ("synthesis/theorem4.py",
                  "Gb = [cp.Variable((n_e, n_y)) for _ in range(M.n_gains)]",
-                 "Gb = [cp.Variable((n_e, n_y)) for _ in range(M.n_rules)]"),
-                ("synthesis/theorem4.py",
-                 "rules = [M.rule_of(q) for q in range(len(data))]",
-                 "rules = list(range(len(data)))")],
+                 "Gb = [cp.Variable((n_e, n_y)) for _ in range(M.n_rules)]")],
          tests=["tests/test_polytope.py::test_theorem4_polytope_design_is_certified_at_every_"
                 "corner_and_holds_inside_the_box"]),
 ]
