@@ -87,13 +87,13 @@ print("largest |A_q| entry, SI vs scaled:",
 
 # %%
 designs = {
-    ("paper", "theorem2"): design_gains(p, "paper", design="theorem2"),
-    ("paper", "theorem3"): design_gains(p, "paper", design="theorem3"),
-    ("slip", "theorem3"): design_gains(p, "slip", design="theorem3"),
+    ("paper", "theorem2"): design_gains(p, "paper", design="theorem2", polytope=None),
+    ("paper", "theorem3"): design_gains(p, "paper", design="theorem3", polytope=None),
+    ("slip", "theorem3"): design_gains(p, "slip", design="theorem3", polytope=None),
 }
 if not SMALL:
     designs[("paper", "theorem3 integral")] = design_gains(p, "paper", design="theorem3",
-                                                           fa_update="integral")
+                                                           fa_update="integral", polytope=None)
 rows = []
 for (fac, design), result in designs.items():
     for part, entry in summarize_parts(result).items():
@@ -186,7 +186,7 @@ for key, sp in spectra.items():
 for label, kwargs in (("eps_1 = 1e-3", {"eps": 1e-3}),
                       ("observer disk r = 0.1 1/s", {"observer_radius": 0.1})):
     try:
-        design_gains(p, "paper", design="theorem2", **kwargs)
+        design_gains(p, "paper", design="theorem2", polytope=None, **kwargs)
     except SynthesisError as err:
         print(f"{label}: {err.theorem}: {err.reason}\n")
 

@@ -98,7 +98,7 @@ save(fig, OUT / "faults.png")
 
 # %%
 gains = design_gains(p, OPTIONS.factorization, design=OPTIONS.design,
-                     fa_update=OPTIONS.fa_update).gains
+                     fa_update=OPTIONS.fa_update, polytope=None).gains
 result = run_reproduction(p, gains, OPTIONS, record=20)
 summary, traces = result["summary"], result["traces"]
 for scheme, th in summary["thresholds"].items():

@@ -71,6 +71,7 @@ print(f"SMALL={SMALL}, study -> {STUDY_DIR}")
 # %%
 STUDY_TOML = f"""
 [study]
+loop = "paper"    # the paper's loop and gains (the default, "robust": studies/examples/robust.toml)
 name = "notebook: small dry study"
 seed = 0
 n = {N_RUNS}

@@ -68,7 +68,7 @@ print(f"SMALL={SMALL}: {N_RUNS} runs of {N_STEPS * DT:g} s, {STEPS} Adam steps; 
 
 # %%
 p = make_params()
-gains = design_gains(p, "paper", design="theorem2").gains
+gains = design_gains(p, "paper", design="theorem2", polytope=None).gains
 scenarios = stack_scenarios(sample_scenarios(0, N_RUNS, N_STEPS * DT, onset=(0.9, 1.1)))
 keys = jax.random.split(jax.random.PRNGKey(3), N_RUNS)
 config = LoopConfig(window_capacity=int(WINDOW_MAX / DT) + 2)

@@ -103,6 +103,7 @@ pd.Series(bounds._asdict(), name="default bound")
 study_path = OUT / "verify_study.toml"
 study_path.write_text(f"""
 [study]
+loop = "paper"    # the paper's loop and gains (the default is the runway-robust design)
 name = "notebook: verification"
 seed = 0
 n = {N_RUNS}

@@ -41,10 +41,17 @@ def cache_key(params, factorization: str, design: str, fa_update: str, **options
 
 
 def cached_design(params, factorization: str = "paper", design: str = "theorem3",
-                  fa_update: str = "paper", **options) -> tuple:
+                  fa_update: str = "paper", polytope: dict | str | None = "robust",
+                  **options) -> tuple:
     """``(GainSet, metadata, source)``: from the cache when present, else synthesised with
-    ``synthesis.design_gains`` and stored.  ``source`` is the cache file or ``"synthesised"``."""
+    ``synthesis.design_gains`` (its arguments, the same defaults) and stored.  ``source`` is
+    the cache file or ``"synthesised"``."""
+    from eabs_jax.closed_loop import design_polytope
     from synthesis import load_gains, save_gains
+
+    if isinstance(polytope, str):
+        polytope = design_polytope(polytope, params.m)
+    options = {**options, "polytope": polytope}   # None (no box) keys as no option
 
     directory = cache_dir()
     path = None

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from eabs_jax.closed_loop.designs import LOOP_DESIGNS, design_polytope
+
 #: Short names accepted in ``--sensor-fault`` / ``--actuator-fault``.
 KIND_ALIASES = {"loe": "loss_of_effectiveness", "osc": "oscillation", "sin": "oscillation"}
 #: Magnitude used when a specification gives none: (sensor rad/s, actuator A).
@@ -121,19 +123,21 @@ class LandingOptions:
 #: Loops of ``eabs simulate --loop``: the paper's (the observers on the reported curve) and the
 #: runway-robust loop of the committed robustness study (``ROBUST_LOOP``).
 LOOPS = ("paper", "robust")
+_ROBUST = LOOP_DESIGNS["robust"]
 #: [J1_th, J2_th] of the committed robustness study's robust design
 #: (docs/results/robust/robust.summary.json): thresholds from fault-free behaviour on the whole
 #: uncertain runway distribution, the default of ``--loop robust``.
 ROBUST_THRESHOLDS = (3.173, 1.145)
 #: Friction premise box of the robust design, ``mu_m in [mu_L, ROBUST_MU_U]``.
-ROBUST_MU_U = 1.3
+ROBUST_MU_U = _ROBUST.mu_U
 #: Mass box (kg) of the robust design: one gain set and one Lyapunov matrix per LMI certified
 #: for every aircraft mass of the robustness study (``design_gains(..., polytope=...)``).
-ROBUST_POLYTOPE = {"m": (4500.0, 6500.0)}
+ROBUST_POLYTOPE = {"m": _ROBUST.mass_box}
+
+
 def robust_polytope(mass: float) -> dict:
     """``ROBUST_POLYTOPE`` widened to hold ``mass`` (the same gains for every study mass)."""
-    low, high = ROBUST_POLYTOPE["m"]
-    return {"m": (min(low, mass), max(high, mass))}
+    return design_polytope("robust", mass)
 
 
 def robust_gains(preset: str = "dry", factorization: str = "paper"):
@@ -148,7 +152,7 @@ def robust_gains(preset: str = "dry", factorization: str = "paper"):
 
 
 #: Evaluation start (s) of the robust loop: the curve scale learns at the full rate before it.
-ROBUST_EVAL_START = 2.0
+ROBUST_EVAL_START = _ROBUST.eval_start
 
 
 def calibrated_thresholds(params, gains, options: LandingOptions, config) -> np.ndarray:

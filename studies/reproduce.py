@@ -12,8 +12,8 @@ from typing import Callable
 import jax
 import numpy as np
 
-from eabs_jax.closed_loop import (STATUS_NAMES, LoopConfig, default_evaluation,
-                                  fault_free_peaks, paper_scenarios, simulate,
+from eabs_jax.closed_loop import (STATUS_NAMES, default_evaluation, design_loop,
+                                  design_polytope, fault_free_peaks, paper_scenarios, simulate,
                                   thresholds_from_peaks)
 from eabs_jax.params import Params
 
@@ -39,6 +39,8 @@ class ReproduceOptions:
     target_slip: float = 0.1
     load_transfer: bool = False
     controller: str = "continuous"   # LoopConfig.controller ("digital": sampled-data loop)
+    loop: str = "paper"   # named loop design (eabs_jax.closed_loop.LOOP_DESIGNS): the paper's
+                          # experiment flies the paper's; "robust" is a variant row
 
 
 def _float_or_none(value):
@@ -85,9 +87,9 @@ def run_reproduction(params: Params, gains, options: ReproduceOptions, record: i
 
     runs = Stage("scenario runs", len(options.schemes) * len(scenarios) * 2, "run", True)
     for scheme in options.schemes:
-        config = LoopConfig(factorization=options.factorization, scheme=scheme,
-                            load_transfer=options.load_transfer, controller=options.controller,
-                            window_capacity=int(options.window / options.dt) + 2)
+        config = design_loop(options.loop, factorization=options.factorization, scheme=scheme,
+                             load_transfer=options.load_transfer, controller=options.controller,
+                             window_capacity=int(options.window / options.dt) + 2)
         evaluation = default_evaluation(options.window, (np.inf, np.inf), options.eval_start)
         with stage(f"threshold calibration, scheme {scheme} ({options.calibration_runs} "
                    "fault-free runs)"):
@@ -130,11 +132,13 @@ def paper_claims(summary: dict) -> dict:
 
 
 def gains_for(params: Params, options: ReproduceOptions) -> tuple:
-    """Synthesise the gains this reproduction needs: (GainSet, metadata)."""
+    """Synthesise the gains this reproduction needs: (GainSet, metadata), certified over the
+    named loop's mass box (none for the paper's)."""
     from studies.gains_cache import cached_design
 
     gains, meta, _source = cached_design(params, options.factorization, options.design,
-                                         options.fa_update)
+                                         options.fa_update,
+                                         polytope=design_polytope(options.loop, params.m))
     return gains, meta
 
 

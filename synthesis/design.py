@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import jax.numpy as jnp
 
+from eabs_jax.closed_loop import DEFAULT_LOOP, design_polytope
 from eabs_jax.gains import GainSet
 from eabs_jax.ts.premises import check_factorization
 from synthesis.controller import design_controller
@@ -68,8 +69,8 @@ class DesignResult:
 def design_gains(params, factorization: str = "paper", design: str = "theorem3",
                  fa_update: str = "paper", controller_decay: float = CONTROLLER_DECAY,
                  observer_decay: float | None = OBSERVER_DECAY, eps: float | None = None,
-                 observer_radius: float | None = None, polytope: dict | None = None,
-                 **options) -> DesignResult:
+                 observer_radius: float | None = None,
+                 polytope: dict | str | None = DEFAULT_LOOP, **options) -> DesignResult:
     """Synthesise and certify a complete ``GainSet`` (raises ``SynthesisError`` if impossible).
 
     ``eps`` fixes eps_1 / eps_2 of Theorems 1-2 (default: minimised); ``observer_radius``
@@ -77,8 +78,15 @@ def design_gains(params, factorization: str = "paper", design: str = "theorem3",
     ``polytope`` (``{"m": (low, high), "c_b": (low, high)}``, Theorems 2-4): one gain set and
     one Lyapunov matrix per LMI for every corner of that box
     (:func:`synthesis.scaling.polytope_model`), so every certificate holds on the whole box.
+    A loop name of :data:`eabs_jax.closed_loop.LOOP_DESIGNS` takes that design's box
+    (:func:`eabs_jax.closed_loop.design_polytope`, widened to hold ``params.m``): the default
+    ``"robust"`` certifies over the robust design's masses, 4500-6500 kg; ``"paper"`` or None:
+    the theorems at ``params`` alone, as the paper states them.  The robust design's friction
+    premise box comes with its parameters (``eabs_jax.closed_loop.design_params``).
     """
     check_factorization(factorization)
+    if isinstance(polytope, str):
+        polytope = design_polytope(polytope, params.m)
     if design not in DESIGNS:
         raise ValueError(f"unknown design {design!r}; choose one of {DESIGNS}")
     if fa_update not in FA_UPDATES:

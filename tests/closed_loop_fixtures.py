@@ -9,7 +9,8 @@ def design_result(factorization="paper", design="theorem3", fa_update="paper"):
     """The full ``DesignResult`` (gains plus every theorem's P, eps and certificate)."""
     from synthesis.design import design_gains
 
-    return design_gains(make_params(), factorization, design=design, fa_update=fa_update)
+    return design_gains(make_params(), factorization, design=design, fa_update=fa_update,
+                        polytope=None)
 
 
 def gains(factorization="paper", design="theorem3", fa_update="paper"):

@@ -178,7 +178,7 @@ def test_slip_factorisation_certifies_on_every_runway_preset(runway):
         result = design_result("slip", "theorem3")
     else:
         from synthesis.design import design_gains
-        result = design_gains(make_params(runway), "slip", design="theorem3")
+        result = design_gains(make_params(runway), "slip", design="theorem3", polytope=None)
     for part in ("theorem1", "theorem3"):
         cert = result.parts[part].certificate
         assert cert.passed and cert.lmi_margin > 0, (runway, part, cert.failures)

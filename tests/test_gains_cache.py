@@ -15,9 +15,9 @@ def _same(a, b):
 def test_cache_hit_miss_and_damaged_entry(tmp_path, monkeypatch):
     monkeypatch.setenv("EABS_CACHE_DIR", str(tmp_path))
     params = make_params()
-    first, _meta, source = cached_design(params, "paper", "theorem2")
+    first, _meta, source = cached_design(params, "paper", "theorem2", polytope=None)
     assert source.startswith(str(tmp_path)) and len(list(tmp_path.glob("*.npz"))) == 1
-    again, meta, source_again = cached_design(params, "paper", "theorem2")
+    again, meta, source_again = cached_design(params, "paper", "theorem2", polytope=None)
     assert source_again == source and _same(first, again) and meta["design"] == "theorem2"
     keys = {cache_key(params, "paper", "theorem2", "paper"),
             cache_key(make_params(m=5500.0), "paper", "theorem2", "paper"),
@@ -28,7 +28,7 @@ def test_cache_hit_miss_and_damaged_entry(tmp_path, monkeypatch):
             cache_key(params, "paper", "theorem2", "paper", eps=1.0)}
     assert len(keys) == 7
     (tmp_path / f"{cache_key(params, 'paper', 'theorem2', 'paper')}.npz").write_bytes(b"junk")
-    redone, _meta, source_redone = cached_design(params, "paper", "theorem2")
+    redone, _meta, source_redone = cached_design(params, "paper", "theorem2", polytope=None)
     assert source_redone == source and _same(first, redone)
 
 

@@ -17,6 +17,7 @@ from studies.cli import main
 
 STUDY = """
 [study]
+loop = "paper"
 name = "hostile"
 seed = 0
 n = 8
@@ -63,7 +64,8 @@ def base(tmp_path_factory):
     root = tmp_path_factory.mktemp("hostile")
     params = make_params("dry")
     good = root / "dry.npz"
-    save_gains(good, design_gains(params, "paper", design="theorem2", fa_update="paper"), params)
+    save_gains(good, design_gains(params, "paper", design="theorem2", fa_update="paper",
+                                  polytope=None), params)
     data = good.read_bytes()
     flipped = bytearray(data)
     for i in range(len(data) // 3, len(data) // 3 + 64):
@@ -221,6 +223,10 @@ CASES = [
     ("seed-negative", "montecarlo", {"--config": study_edit("seed = 0", "seed = -1")}, (),
      "[study].seed"),
     ("n-string", "montecarlo", {"--config": study_edit("n = 8", 'n = "8"')}, (), "[study].n"),
+    ("study-loop-unknown", "montecarlo",
+     {"--config": study_edit('loop = "paper"', 'loop = "fast"')}, (), "[study].loop"),
+    ("study-loop-number", "montecarlo", {"--config": study_edit('loop = "paper"', 'loop = 1')},
+     (), "[study].loop"),
     ("lane-width-zero", "montecarlo",
      {"--config": study_edit("lane_width = 4", "lane_width = 0")}, (),
      "[study].lane_width"),

@@ -23,6 +23,7 @@ from studies.montecarlo.study import load_study, parse_study
 
 STUDY = """
 [study]
+loop = "paper"
 name = "test"
 seed = 3
 n = 40
@@ -79,7 +80,8 @@ def setup(tmp_path_factory):
     study = parse_study(tomllib.loads(_toml(gains_dir)))
     for preset in PRESET_NAMES:
         params = study.base_params(preset)
-        result = design_gains(params, "paper", design="theorem2", fa_update="paper")
+        result = design_gains(params, "paper", design="theorem2", fa_update="paper",
+                              polytope=None)
         save_gains(gains_dir / f"{preset}.npz", result, params)
     (root / "study.toml").write_text(_toml(gains_dir))
     return root

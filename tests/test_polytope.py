@@ -78,7 +78,7 @@ def test_polytope_design_holds_at_every_mass_of_its_box_where_the_nominal_design
     assert robust.gains.K.shape == (8, 1, 4)
     held = batch_certificate(lmis_of(robust, M), p, sc, "paper", masses, theta0)
     assert held.per_lmi.all(), held.per_lmi.mean(0)
-    nominal = design_gains(p, "paper", "theorem3")
+    nominal = design_gains(p, "paper", "theorem3", polytope=None)
     left = batch_certificate(lmis_of(nominal, M), p, sc, "paper", masses, theta0)
     assert not left.per_lmi[:, 2].all()
     assert left.per_lmi[10, 2]          # it holds at its own design mass, 5000 kg

@@ -19,6 +19,7 @@ from studies.cli import main
 
 STUDY = """
 [study]
+loop = "paper"
 name = "integrity"
 seed = 0
 n = 8
@@ -53,7 +54,8 @@ def setup(tmp_path_factory):
     root = tmp_path_factory.mktemp("integrity")
     params = make_params("dry")
     for name, fa_update in (("dry.npz", "paper"), ("other.npz", "integral")):
-        result = design_gains(params, "paper", design="theorem2", fa_update=fa_update)
+        result = design_gains(params, "paper", design="theorem2", fa_update=fa_update,
+                              polytope=None)
         save_gains(root / name, result, params)
     (root / "study.toml").write_text(STUDY.format(gains=root / "dry.npz"))
     assert _mc(root / "study.toml", root / "ref") == 0

@@ -88,7 +88,8 @@ def test_tuned_gains_artifact_is_recertified_from_the_file(tmp_path, theorem):
     from synthesis.design import design_gains
 
     sdp, sol = layer(theorem)
-    design = design_gains(PARAMS, "paper", "theorem3" if theorem == "theorem1" else "theorem2")
+    design = design_gains(PARAMS, "paper", "theorem3" if theorem == "theorem1" else "theorem2",
+                          polytope=None)
     tuned = TunedObserver(sdp, design.gains, ("eps", "radius"), sol.theta)
     log = []
     cert = _write_gains(tmp_path, PARAMS, design, tuned, tuned.initial(), log.append)

@@ -84,6 +84,7 @@ def test_certificate_agrees_with_numpy_certificate_at_nominal():
 
 DEFECT_STUDY = """
 [study]
+loop = "paper"
 name = "test: seeded defect"
 seed = 1
 n = 2

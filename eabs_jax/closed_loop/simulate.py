@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from eabs_jax.closed_loop.config import LoopConfig, Scenario
+from eabs_jax.closed_loop.designs import DEFAULT_LOOP, design_loop, loop_design
 from eabs_jax.closed_loop.metrics import RunMetrics, accumulate, accumulators_init, finalize
 from eabs_jax.closed_loop.step import Loop, LoopState, StepSignals, loop_step
 from eabs_jax.control import reference_filter_init
@@ -248,7 +249,8 @@ def check_gains(gains: GainSet, model) -> None:
 
 def simulate(params: Params, gains: GainSet, scenario: Scenario, key=None,
              evaluation: Evaluation | None = None, dt: float = 1e-3, t_final: float = 14.0,
-             config: LoopConfig = LoopConfig(), gains_meta: dict | None = None) -> SimResult:
+             config: LoopConfig | str = DEFAULT_LOOP, gains_meta: dict | None = None
+             ) -> SimResult:
     """Simulate one closed-loop landing (validates inputs, then calls :func:`simulate_jit`).
 
     Args:
@@ -256,15 +258,25 @@ def simulate(params: Params, gains: GainSet, scenario: Scenario, key=None,
       gains: synthesised gains (``synthesis.design_gains`` or ``synthesis.load_gains``).
       scenario: faults, reference target and noise (``make_scenario`` / ``paper_scenarios``).
       key: ``jax.random`` key for disturbance and noise (default ``PRNGKey(0)``).
-      evaluation: window t*, thresholds, evaluation start (``default_evaluation()``).
+      evaluation: window t*, thresholds, evaluation start (default: ``default_evaluation()``
+        with the named loop's evaluation start, or 1 s with a ``LoopConfig``).
       dt: fixed step (s); t_final: horizon (s), the run stops earlier at ``v <= v_L``.
-      config: static options (factorisation, scheme, ftc, truth-plant options, recording).
+      config: a loop name of :data:`eabs_jax.closed_loop.designs.LOOP_DESIGNS` (``"robust"``,
+        the default: the runway-robust loop; ``"paper"``: the paper's loop), its ring buffer
+        sized for the evaluation window, or static options (``LoopConfig``; ``LoopConfig()``
+        is the paper's loop).
       gains_meta: metadata of a gains artifact; when given, it must match ``params`` and
         ``config.factorization``.
     """
-    config = config.validated()
     n_steps = int(round(t_final / dt)) if np.isfinite(t_final) else 0
     check_step(dt, n_steps)
+    if isinstance(config, str):
+        design = loop_design(config)
+        if evaluation is None:
+            evaluation = default_evaluation(start=design.eval_start)
+        config = design_loop(config, window_capacity=max(
+            LoopConfig().window_capacity, window_capacity(float(evaluation.window), dt)))
+    config = config.validated()
     evaluation = evaluation if evaluation is not None else default_evaluation()
     window = float(evaluation.window)
     if not window > 0:

@@ -52,7 +52,7 @@ def bench_gains(params, source: str = "design"):
     except ImportError:
         return standin_gains(params), "standin_lqr (synthesis.design_gains not importable)"
     try:
-        result = design_gains(params, factorization="paper", design="theorem3")
+        result = design_gains(params, factorization="paper", design="theorem3", polytope=None)
     except Exception as err:  # noqa: BLE001 - record why, keep benchmarking
         return standin_gains(params), f"standin_lqr (design_gains failed: {err!r:.200})"
     return result.gains, "synthesis.design_gains(paper, theorem3)"

@@ -16,6 +16,8 @@ VARIANTS = {
     "fa_update=integral": {"fa_update": "integral"},
     "integral, slip": {"fa_update": "integral", "factorization": "slip"},
     "digital controller": {"controller": "digital"},
+    "robust design (Thm 3, 4500-6500 kg)": {"loop": "robust", "schemes": ("momentum",),
+                                            "eval_start": 2.0},
 }
 
 
@@ -55,7 +57,8 @@ def register(sub) -> None:
     parser.add_argument("--load-transfer", action="store_true",
                         help="harder truth plant with friction load transfer (full eq. (2))")
     parser.add_argument("--variants", action="store_true",
-                        help="also run the comparison table (slip, Theorem 4, integral)")
+                        help="also run the comparison table (slip, Theorem 4, integral, digital, "
+                             "the robust design)")
     parser.set_defaults(func=run)
 
 
@@ -117,15 +120,21 @@ def check_reproduce_step(dt, gains, params, factorization) -> None:
 
 
 def run_variants(params, args) -> dict:
+    from eabs_jax.closed_loop import LOOP_DESIGNS
+
     out = {}
     for name, overrides in VARIANTS.items():
         options = _options(args, **overrides)
+        # the named loop's friction premise box (the paper's: mu_U = D, as ``params``)
+        params_loop = params._replace(mu_U=max(float(params.mu_U),
+                                               LOOP_DESIGNS[options.loop].mu_U))
         try:
-            gains, meta = _gains(params, options, None)
+            gains, meta = _gains(params_loop, options, None)
         except ValueError as err:  # infeasible synthesis is a result, reported as such
             out[name] = {"error": str(err)}
             continue
-        out[name] = run_reproduction(params, gains, options, record=0, gains_meta=meta)["summary"]
+        out[name] = run_reproduction(params_loop, gains, options, record=0,
+                                     gains_meta=meta)["summary"]
     return out
 
 

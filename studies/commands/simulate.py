@@ -265,12 +265,11 @@ def landing_gains(args, p, nominal, options):
         wide = {"mu_U": ROBUST_MU_U} if options.loop == "robust" else {}
         if options.loop == "robust" and options.design != "theorem4":
             # the study's gains: one set certified over its mass box (and this mass)
-            design_point = make_params(nominal, **wide)
-            extra = {"polytope": robust_polytope(float(p.m))}
+            design_point, box = make_params(nominal, **wide), robust_polytope(float(p.m))
         else:
-            design_point, extra = make_params(nominal, m=float(p.m), **wide), {}
+            design_point, box = make_params(nominal, m=float(p.m), **wide), None
         gains, _meta, source = cached_design(design_point, options.factorization,
-                                             options.design, options.fa_update, **extra)
+                                             options.design, options.fa_update, polytope=box)
     check_gains(gains, ts_model(p, options.factorization))
     return gains, source
 

@@ -87,7 +87,7 @@ def run(args) -> int:
                    enabled=not args.json):
             result = design_gains(params, args.factorization, design=DESIGN_OF[args.theorem],
                                   fa_update=args.fa_update, eps=args.eps,
-                                  observer_radius=args.observer_radius)
+                                  observer_radius=args.observer_radius, polytope=None)
     except SynthesisError as err:
         report = {"status": "failed", "theorem": err.theorem, "reason": err.reason}
         if err.details is not None:

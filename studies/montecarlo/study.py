@@ -15,7 +15,8 @@ from eabs_jax.batch import (FAULT_NAMES, PRESET_NAMES, REPORTED_TRUE, RUNWAY_NAM
                             ChannelSpace, Dist, SampleSpace, fixed)
 from eabs_jax.batch.distributions import possible_values, support
 from eabs_jax.batch.sampling import COEFFICIENTS, MAX_RUNS
-from eabs_jax.closed_loop import THRESHOLD_MODES, LoopConfig
+from eabs_jax.closed_loop import (DEFAULT_LOOP, LOOP_DESIGNS, THRESHOLD_MODES, LoopConfig,
+                                  LoopDesign, loop_design)
 from eabs_jax.evaluation import window_capacity
 from eabs_jax.faults import ACTUATOR_ONLY, SENSOR_ONLY
 from eabs_jax.params import PARAMETER_TABLE, Params, make_params
@@ -35,7 +36,7 @@ COEFFICIENT_RANGE = {"B": (0.0, 100.0), "C": (0.0, 10.0), "D": (0.0, 3.0), "E": 
 OVERRIDE_FACTOR = 1e3
 
 SECTIONS = ("study", "loop", "gains", "params", "sample", "runway", "faults", "thresholds")
-STUDY_KEYS = ("name", "seed", "n", "t_final", "dt", "window", "eval_start", "memory_mb",
+STUDY_KEYS = ("name", "loop", "seed", "n", "t_final", "dt", "window", "eval_start", "memory_mb",
               "chunk_size", "lane_width", "reference_bandwidth")
 LOOP_KEYS = ("factorization", "scheme", "ftc", "load_transfer", "reference", "window", "friction",
              "guard", "guard_margin", "guard_slip", "guard_release", "guard_hold",
@@ -146,11 +147,15 @@ def parse_study(raw: dict, base_dir=Path("."), n: int | None = None) -> Study:
     num = lambda key, default: _num(st, key, default, "[study]")
     if not isinstance(st.get("name", "study"), str):
         raise ValueError(f"[study].name must be a string, got {st['name']!r}")
+    named = st.get("loop", DEFAULT_LOOP)
+    if not isinstance(named, str) or named not in LOOP_DESIGNS:
+        raise ValueError(f"[study].loop must be one of {tuple(LOOP_DESIGNS)}, got {named!r}")
+    design = loop_design(named)
     seed = _int(st.get("seed", 0), "[study].seed", 0, 2**31 - 1)
     n_runs = _int(n if n is not None else st.get("n", 100), "[study].n / --n", 1,
                   min(MAX_RUNS - 1, MAX_STUDY_RUNS))
     t_final, dt = num("t_final", 5.0), num("dt", 1e-3)
-    window, eval_start = num("window", 0.5), num("eval_start", 1.0)
+    window, eval_start = num("window", 0.5), num("eval_start", design.eval_start)
     for key, value in (("t_final", t_final), ("dt", dt), ("window", window)):
         if not value > 0:
             raise ValueError(f"[study].{key} must be > 0, got {value}")
@@ -169,12 +174,18 @@ def parse_study(raw: dict, base_dir=Path("."), n: int | None = None) -> Study:
                        0.0, 1e4, low_open=True)
     buffer_fits(2 * (window / dt + 2) * lane, memory_mb,
                 f"[study].window = {window:g} s at dt = {dt:g} s ({lane} lanes, per run)")
-    loop = _loop(raw.get("loop", {}), window, dt)
-    overrides = _overrides(raw.get("params", {}))
+    loop = _loop(raw.get("loop", {}), window, dt, design)
+    params_table = raw.get("params", {})
+    if design.mu_U and isinstance(params_table, dict) and "mu_U" not in params_table:
+        params_table = {**params_table, "mu_U": design.mu_U}
+    overrides = _overrides(params_table)
     space = _space(raw, t_final, dict(overrides))
+    gains = _gains(raw.get("gains"), base_dir)
+    if gains.design is not None and "polytope" not in raw.get("gains", {}) and design.mass_box:
+        gains = dataclasses.replace(gains, polytope=_design_box(design, space))
     study = Study(str(st.get("name", "study")), seed, n_runs, t_final, dt, window, eval_start,
-                  memory_mb, chunk, lane, bandwidth, loop, _gains(raw.get("gains"), base_dir),
-                  overrides, space, _thresholds(raw.get("thresholds", {}), base_dir), raw)
+                  memory_mb, chunk, lane, bandwidth, loop, gains, overrides, space,
+                  _thresholds(raw.get("thresholds", {}), base_dir), raw)
     for preset in study.reported_presets:
         study.base_params(preset)  # validates the overrides against each reported preset
     check_polytope_covers(study)
@@ -189,7 +200,15 @@ def _int(value, where, low, high):
     return integer(value, where, low, high)
 
 
-def _loop(table, window, dt) -> LoopConfig:
+def _design_box(design: LoopDesign, space: SampleSpace) -> tuple:
+    """The named loop's mass box widened to hold every sampled mass, as ``GainsSpec.polytope``:
+    the default box of in-process gains (``[gains].polytope`` absent)."""
+    (low, high), (lo, hi) = design.mass_box, support(space.mass)
+    return (("m", (min(low, lo), max(high, hi))),)
+
+
+def _loop(table, window, dt, design: LoopDesign) -> LoopConfig:
+    """``[loop]``: options over the named loop's (``[study].loop``)."""
     check_keys(table, LOOP_KEYS, "[loop]")
     for key in ("ftc", "load_transfer", "guard", "brake_feedforward", "sensor_fallback",
                 "slip_search"):
@@ -213,7 +232,8 @@ def _loop(table, window, dt) -> LoopConfig:
         if key in table and not isinstance(table[key], str):
             raise ValueError(f"[loop].{key} must be a string, got {table[key]!r}")
     capacity = window_capacity(window, dt)
-    return LoopConfig(**table, window_capacity=capacity, record_every=0).validated()
+    return LoopConfig(**{**design.loop, **table}, window_capacity=capacity,
+                      record_every=0).validated()
 
 
 def _overrides(table) -> tuple:

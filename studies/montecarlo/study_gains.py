@@ -48,8 +48,8 @@ def design(params, factorization, theorem, fa_update, polytope=()):
     the ``polytope`` box (``((field, (low, high)), ...)``) when one is given."""
     from studies.gains_cache import cached_design
 
-    options = {"polytope": dict(polytope)} if polytope else {}
-    return cached_design(params, factorization, theorem, fa_update, **options)[0]
+    return cached_design(params, factorization, theorem, fa_update,
+                         polytope=dict(polytope) if polytope else None)[0]
 
 
 def study_gains(study) -> StudyGains:

@@ -179,7 +179,7 @@ def run_tuning(config: TuneConfig, out: Path, log=print) -> dict:
     log(f"synthesising gains (paper factorisation, Theorem 1 + " + {
         "theorem2": "controller + Theorem 2", "theorem4": "Theorem 4 one step"}.get(
         design_name, "controller + Theorem 3") + ") ...")
-    design = design_gains(params, "paper", design_name)
+    design = design_gains(params, "paper", design_name, polytope=None)
     layer = _observer_layer(config, params, design.gains)
     theta0 = None
     gains0 = design.gains

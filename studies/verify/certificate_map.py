@@ -37,7 +37,7 @@ def design_point(design: str):
 
     if design == "paper":
         p = make_params()
-        return p, design_gains(p, "paper", design="theorem3"), None
+        return p, design_gains(p, "paper", design="theorem3", polytope=None), None
     p = make_params(mu_U=ROBUST_MU_U)
     result = design_gains(p, "paper", design="theorem3", polytope=dict(ROBUST_POLYTOPE))
     return p, result, {"m": ROBUST_POLYTOPE["m"], "nominal.D": STUDY_PEAK_FRICTION}

@@ -253,4 +253,17 @@ MUTATIONS = [
                  "Gb = [cp.Variable((n_e, n_y)) for _ in range(M.n_rules)]")],
          tests=["tests/test_polytope.py::test_theorem4_polytope_design_is_certified_at_every_"
                 "corner_and_holds_inside_the_box"]),
+    dict(name="simulate defaults to the paper's loop",
+         defect="simulate() without a config flies LoopConfig() instead of the robust design",
+         edits=[("eabs_jax/closed_loop/simulate.py",
+                 "config: LoopConfig | str = DEFAULT_LOOP, gains_meta",
+                 'config: LoopConfig | str = "paper", gains_meta')],
+         tests=["tests/test_designs.py::test_simulate_flies_the_robust_loop_unless_told_otherwise"]),
+    dict(name="study [loop] ignores the named loop",
+         defect="a study file's [loop] options start from LoopConfig() whatever [study] loop says",
+         edits=[("studies/montecarlo/study.py",
+                 "return LoopConfig(**{**design.loop, **table}, window_capacity=capacity,",
+                 "return LoopConfig(**table, window_capacity=capacity,")],
+         tests=["tests/test_designs.py::test_a_study_file_gets_the_robust_design_unless_it_names_"
+                "the_paper_loop"]),
 ]

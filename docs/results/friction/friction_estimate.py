@@ -45,7 +45,8 @@ SCALES = (0.8, 1.0, 1.2)
 def _gains(reported: str):
     from synthesis import design_gains
 
-    return design_gains(make_params(reported, mu_U=1.3), "paper", design="theorem3").gains
+    return design_gains(make_params(reported, mu_U=1.3), "paper", design="theorem3",
+                        polytope=None).gains
 
 
 def curve_errors(options: dict, preset: str, scale: float, horizon: float, seed: int = 0):
