@@ -287,6 +287,48 @@ def test_gains_for_another_parameter_set_refused_before_simulation(setup, tmp_pa
     assert not (out / "parts").exists()
 
 
+def test_second_calibration_pass_flies_the_landings_with_the_first_passes_thresholds(tmp_path):
+    """``[thresholds] passes = 2``: the second pass flies the calibration landings again with
+    the thresholds of the first, so what an alarm switches on in the loop is in the peaks (a
+    fake runner whose J2 rises in sensor-faulty runs once J1 can alarm); the passes are saved
+    and a one-pass calibration of the same study is not reused for it."""
+    import tomllib
+    from types import SimpleNamespace
+
+    from studies.montecarlo.driver import thresholds_for
+
+    sensor = np.array([0, 1, 0, 2, 0, 0, 3, 0, 1, 0])
+    seen = []
+
+    class Runner:
+        chunk_size = 10
+
+        def run(self, key, part, evaluation, fault_free=False):
+            J1_th = float(np.asarray(evaluation.thresholds)[0])
+            seen.append(J1_th)
+            J1 = np.where(sensor[part] > 0, 50.0, 1.0)
+            degraded = (J1 > J1_th) & (sensor[part] > 0)      # J1 alarms: the degraded mode
+            samples = SimpleNamespace(sensor=SimpleNamespace(kind=sensor[part]),
+                                      actuator=SimpleNamespace(kind=np.zeros_like(part)))
+            metrics = SimpleNamespace(peak_J1=J1, peak_J2=np.where(degraded, 0.5, 0.01))
+            return SimpleNamespace(indices=part, samples=samples, metrics=metrics)
+
+    text = _toml(tmp_path).replace("calibration_runs = 8", "calibration_runs = 10").replace(
+        'mode = "sup"', 'mode = "sup"\ncalibrate_on = "healthy_channel"')
+    one = parse_study(tomllib.loads(text))
+    two = parse_study(tomllib.loads(text.replace('mode = "sup"', 'mode = "sup"\npasses = 2')))
+    out = tmp_path / "th"
+    out.mkdir()
+    first = thresholds_for(one, Runner(), out, progress=False)
+    assert seen == [np.inf] and first["J2_th"] == pytest.approx(1.5 * 0.01)
+    seen.clear()
+    th = thresholds_for(two, Runner(), out, progress=False)
+    assert th["source"] == "calibrated" and seen == [np.inf, pytest.approx(1.5)]
+    assert th["J1_th"] == pytest.approx(1.5) and th["J2_th"] == pytest.approx(1.5 * 0.5)
+    assert th["passes"] == [[pytest.approx(1.5), pytest.approx(0.015)],
+                            [pytest.approx(1.5), pytest.approx(0.75)]]
+
+
 def test_example_study_validates():
     study = load_study(Path(__file__).parents[1] / "studies" / "examples" / "study.toml")
     assert study.n == 2000 and set(study.reported_presets) == set(PRESET_NAMES)

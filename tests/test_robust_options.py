@@ -325,3 +325,21 @@ def test_suspect_sensor_release_keeps_a_stuck_sensors_hidden_wheel_rolling(wide_
         assert bool(result.metrics.sensor_alarm)
         locked[suspect] = bool(result.metrics.lockup)
     assert locked == {0.0: True, ROBUST_LOOP["sensor_suspect"]: False}
+
+
+def test_release_force_keeps_the_pad_on_the_disc_while_the_guard_releases():
+    """``guard_release_force``: the releases of the robust loop on ice reported as dry track
+    3 kN instead of zero clamp force.  Tracking zero overshoots it and lifts the pad off (the
+    default loop: Pa about -3.8 kN in this landing, where the plant's contact force is
+    max(Pa, 0) and the observers' model stays linear); with the release force the clamp force
+    stays on the disc through every release."""
+    from eabs_jax.closed_loop import design_loop, design_params
+    from studies.landing import robust_gains
+
+    params = design_params("robust", "ice", "dry", v0=40.0, w0=40.0 / PARAMS.R)
+    run = simulate(params, robust_gains("dry"), make_scenario(target=0.1), jax.random.PRNGKey(0),
+                   default_evaluation(0.5, (np.inf, np.inf), 2.0), t_final=1.5,
+                   config=design_loop("robust", record_every=1, guard_release_force=3000.0))
+    guard, Pa = np.asarray(run.trace.guard), np.asarray(run.trace.x[:, 2])
+    assert guard.sum() > 100 and not bool(run.metrics.lockup)    # the guard does release
+    assert Pa.min() > -50.0, Pa.min()

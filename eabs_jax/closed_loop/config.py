@@ -75,8 +75,9 @@ class LoopConfig(NamedTuple):
     threshold (from the evaluation start): a stuck sensor can hide a wheel running into lock
     before the alarm (0 = only after the alarm; in (0, 1)).
     ``guard_release``: ``"reverse"`` (``u = -i_max`` while released) or ``"reference"`` (the
-    clamp-force and motor-speed references go to zero and re-apply through the reference
-    filter); ``guard_hold`` (s) keeps the release that long after the condition clears.
+    clamp-force and motor-speed references go to zero, or to ``guard_release_force`` (N, at most
+    the current target) for the clamp force, so that the pad stays on the disc, and re-apply
+    through the reference filter); ``guard_hold`` (s) keeps the release that long after the condition clears.
     ``guard_deceleration`` (rad/s^2, 0 = off; needs ``guard``): the guard also releases while
     the measured wheel speed's filtered derivative (bandwidth ``DECELERATION_BANDWIDTH``)
     shows the wheel decelerating faster than that, the wheel-deceleration release of
@@ -122,6 +123,7 @@ class LoopConfig(NamedTuple):
     guard_release: str = "reverse"
     guard_hold: float = 0.0
     guard_deceleration: float = 0.0
+    guard_release_force: float = 0.0
     slip_search: bool = False
     slip_search_dither: float = 0.0
     wheel_speed_bound: float = 0.0
@@ -207,6 +209,12 @@ class LoopConfig(NamedTuple):
                              f"{GUARD_RELEASES}")
         if not self.wheel_speed_bound >= 0:
             raise ValueError(f"wheel_speed_bound must be >= 0, got {self.wheel_speed_bound!r}")
+        if not (self.guard_release_force >= 0 and np.isfinite(self.guard_release_force)):
+            raise ValueError(f"guard_release_force must be finite and >= 0, got "
+                             f"{self.guard_release_force!r}")
+        if self.guard_release_force and not (self.guard and self.guard_release == "reference"):
+            raise ValueError('guard_release_force is the clamp force of guard_release = '
+                             '"reference" (needs guard = true)')
         if not self.guard_hold >= 0:
             raise ValueError(f"guard_hold must be >= 0, got {self.guard_hold!r}")
         if not (self.guard_deceleration >= 0 and np.isfinite(self.guard_deceleration)):

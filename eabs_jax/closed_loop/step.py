@@ -260,12 +260,15 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
     guard = triggered | (state.guard_hold > 0.0)
     guard_hold = jnp.where(triggered, cfg.guard_hold, jnp.maximum(state.guard_hold - dt, 0.0))
     Pa_star = clamp_force_target(v_hat, dv_hat, slip_star, p, scale if estimating else None)
+    release_force = (jnp.minimum(Pa_star, cfg.guard_release_force) if cfg.guard_release_force
+                     else 0.0)
     if cfg.guard and cfg.guard_release == "reference":
-        Pa_star = jnp.where(guard, 0.0, Pa_star)
+        Pa_star = jnp.where(guard, release_force, Pa_star)
     x_r, dwm_r = reference_state(v_hat, slip_star, state.ref, Pa_star, sc.reference_bandwidth, p)
     if cfg.guard and cfg.guard_release == "reference":
-        # release: track zero clamp force and motor speed now, re-apply through the filter
-        x_r = jnp.where(guard, x_r.at[2:].set(0.0), x_r)
+        # release: track the release clamp force (zero by default) and zero motor speed now,
+        # re-apply through the filter
+        x_r = jnp.where(guard, x_r.at[2].set(release_force).at[3].set(0.0), x_r)
         dwm_r = jnp.where(guard, 0.0, dwm_r)
     u = control_law(x_hat, x_r, dwm_r, fa_comp, alpha_c, gains.K, A_c, model.B, model.H, p)
     if cfg.guard and cfg.guard_release == "reverse":

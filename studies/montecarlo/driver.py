@@ -161,7 +161,8 @@ def thresholds_for(study: Study, runner: ChunkRunner, out: Path, progress: bool,
     key = {"study": study.fingerprint(exclude=("n",)), "fingerprint": identity,
            "mode": spec.mode, "margin": spec.margin, "false_alarm_rate": spec.false_alarm_rate,
            "calibration_runs": spec.calibration_runs,
-           **({} if spec.calibrate_on == "fault_free" else {"calibrate_on": spec.calibrate_on})}
+           **({} if spec.calibrate_on == "fault_free" else {"calibrate_on": spec.calibrate_on}),
+           **({} if spec.passes == 1 else {"passes": spec.passes})}
     path = out / "thresholds.json"
     if path.exists():
         try:
@@ -170,8 +171,25 @@ def thresholds_for(study: Study, runner: ChunkRunner, out: Path, progress: bool,
             saved = {}  # a torn or foreign file: calibrate again and rewrite it
         if isinstance(saved, dict) and saved.get("key") == json.loads(json.dumps(key)):
             return {**saved, "source": "reused"}
-    peaks, healthy = calibration_peaks(study, runner, study.seed, spec.calibration_runs,
-                                       progress)
+    values, history = (np.inf, np.inf), []
+    for _ in range(spec.passes):
+        peaks, healthy = calibration_peaks(study, runner, study.seed, spec.calibration_runs,
+                                           progress, thresholds=values)
+        values, counts, quantiles = thresholds_of_peaks(peaks, healthy, spec)
+        history.append([float(v) for v in values])
+    finite = np.isfinite(peaks)
+    saved = {"J1_th": float(values[0]), "J2_th": float(values[1]), "key": key,
+             "calibration_runs": int(peaks.shape[0]),
+             "excluded_nonfinite": int((~np.all(finite, axis=1)).sum()),
+             "healthy_runs": counts, "peak_quantiles": quantiles,
+             **({} if spec.passes == 1 else {"passes": history})}
+    storage.write_json_atomic(saved, path)
+    return {**saved, "source": "calibrated"}
+
+
+def thresholds_of_peaks(peaks: np.ndarray, healthy: np.ndarray, spec) -> tuple:
+    """``(thresholds, healthy-run counts, peak quantiles)`` of one calibration pass: each
+    channel's threshold from the peaks of the runs where that channel is healthy."""
     finite = np.isfinite(peaks)
     values, counts, quantiles = [], [], {}
     for channel in range(2):
@@ -182,25 +200,23 @@ def thresholds_for(study: Study, runner: ChunkRunner, out: Path, progress: bool,
                              "[thresholds].calibration_runs)")
         column = peaks[use, channel]
         both = np.stack([column, column], axis=1)
-        values.append(thresholds_from_peaks(both, spec.mode, spec.margin,
-                                            spec.false_alarm_rate)[0])
+        values.append(float(thresholds_from_peaks(both, spec.mode, spec.margin,
+                                                  spec.false_alarm_rate)[0]))
         counts.append(int(use.sum()))
         for q in (50, 90, 99, 100):
             quantiles.setdefault(f"q{q}", []).append(float(np.quantile(column, q / 100)))
-    saved = {"J1_th": float(values[0]), "J2_th": float(values[1]), "key": key,
-             "calibration_runs": int(peaks.shape[0]),
-             "excluded_nonfinite": int((~np.all(finite, axis=1)).sum()),
-             "healthy_runs": counts, "peak_quantiles": quantiles}
-    storage.write_json_atomic(saved, path)
-    return {**saved, "source": "calibrated"}
+    return tuple(values), counts, quantiles
 
 
 def calibration_peaks(study: Study, runner: ChunkRunner, seed: int, runs: int,
-                      progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                      progress: bool = False, thresholds=(np.inf, np.inf)
+                      ) -> tuple[np.ndarray, np.ndarray]:
     """J1 / J2 peaks (runs, 2) of ``runs`` calibration landings (the calibration stream of
-    ``seed``, infinite thresholds) and which channel of each is healthy (runs, 2): fault-free
-    landings, or with ``[thresholds] calibrate_on = "healthy_channel"`` the study's faults."""
-    evaluation = default_evaluation(study.window, (np.inf, np.inf), study.eval_start)
+    ``seed``, flown with ``thresholds``, infinite by default) and which channel of each is
+    healthy (runs, 2): fault-free landings, or with ``[thresholds] calibrate_on =
+    "healthy_channel"`` the study's faults."""
+    evaluation = default_evaluation(study.window, tuple(float(t) for t in thresholds),
+                                    study.eval_start)
     fault_free = study.thresholds.calibrate_on == "fault_free"
     peaks, healthy = [], []
     indices = np.arange(runs)

@@ -69,7 +69,8 @@ def thresholds_identity(spec) -> dict:
     return {"source": "calibrated", "mode": spec.mode, "margin": spec.margin,
             "false_alarm_rate": spec.false_alarm_rate,
             "calibration_runs": spec.calibration_runs,
-            **({} if spec.calibrate_on == "fault_free" else {"calibrate_on": spec.calibrate_on})}
+            **({} if spec.calibrate_on == "fault_free" else {"calibrate_on": spec.calibrate_on}),
+            **({} if spec.passes == 1 else {"passes": spec.passes})}
 
 
 #: Source folders whose uncommitted changes are part of the ``code`` field.

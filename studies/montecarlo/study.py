@@ -40,7 +40,7 @@ STUDY_KEYS = ("name", "loop", "seed", "n", "t_final", "dt", "window", "eval_star
               "chunk_size", "lane_width", "reference_bandwidth")
 LOOP_KEYS = ("factorization", "scheme", "ftc", "load_transfer", "reference", "window", "friction",
              "guard", "guard_margin", "guard_slip", "guard_release", "guard_hold",
-             "guard_deceleration", "slip_search", "slip_search_dither",
+             "guard_deceleration", "guard_release_force", "slip_search", "slip_search_dither",
              "wheel_speed_bound", "ftc_sensor", "brake_feedforward", "sensor_fallback",
              "friction_bandwidth", "scale_rate", "scale_slip", "scale_friction",
              "scale_bandwidth",
@@ -49,7 +49,7 @@ LOOP_KEYS = ("factorization", "scheme", "ftc", "load_transfer", "reference", "wi
 SAMPLE_KEYS = ("mass", "v0", "target", "noise_scale", "disturbance_scale")
 CHANNEL_KEYS = ("kind", "onset", "duration", "magnitude", "frequency", "edge")
 THRESHOLD_KEYS = ("mode", "margin", "false_alarm_rate", "calibration_runs", "calibrate_on",
-                  "values", "file")
+                  "passes", "values", "file")
 #: What the calibration runs draw: fault-free runs, or the study's own faults, each channel's
 #: threshold from the runs where that channel is healthy (the other channel may be faulty).
 CALIBRATE_ON = ("fault_free", "healthy_channel")
@@ -57,13 +57,19 @@ CALIBRATE_ON = ("fault_free", "healthy_channel")
 
 @dataclasses.dataclass(frozen=True)
 class ThresholdSpec:
-    """Given ``values`` [J1_th, J2_th], a ``file`` (thresholds.json), or a calibration mode."""
+    """Given ``values`` [J1_th, J2_th], a ``file`` (thresholds.json), or a calibration mode.
+
+    ``passes``: the first calibration flies its landings with infinite thresholds; each further
+    pass flies them again with the thresholds of the pass before, so that what an alarm
+    switches on in the loop (the robust loop's degraded mode after a J1 alarm) is in the peaks.
+    """
 
     mode: str = "sup"
     margin: float = 1.5
     false_alarm_rate: float = 0.01
     calibration_runs: int = 64
     calibrate_on: str = "fault_free"
+    passes: int = 1
     values: tuple[float, float] | None = None
     file: str | None = None
 
@@ -221,7 +227,8 @@ def _loop(table, window, dt, design: LoopDesign) -> LoopConfig:
                              or not math.isfinite(table[key]) or table[key] <= 0):
             raise ValueError(f"[loop].{key} must be a positive finite number, got {table[key]!r}")
     for key in ("scale_tracking", "wheel_speed_bound", "guard_hold", "scale_bandwidth",
-                "guard_deceleration", "slip_search_dither", "sensor_suspect"):
+                "guard_deceleration", "guard_release_force", "slip_search_dither",
+                "sensor_suspect"):
         value = table.get(key, 0.0)
         if (isinstance(value, bool) or not isinstance(value, (int, float))
                 or not math.isfinite(value) or value < 0):
@@ -420,6 +427,9 @@ def _thresholds(table, base_dir) -> ThresholdSpec:
     if calibrate_on not in CALIBRATE_ON:
         raise ValueError(f"[thresholds].calibrate_on must be one of {CALIBRATE_ON}, got "
                          f"{calibrate_on!r}")
+    if "passes" in table and ("values" in table or "file" in table):
+        raise ValueError("[thresholds].passes is the number of calibration passes: it needs "
+                         "calibrated thresholds, not values or file")
     if "values" in table:
         values = table["values"]
         if not isinstance(values, list) or len(values) != 2:
@@ -437,7 +447,8 @@ def _thresholds(table, base_dir) -> ThresholdSpec:
                          false_alarm_rate=_num(table, "false_alarm_rate", 0.01, "[thresholds]"),
                          calibration_runs=_int(table.get("calibration_runs", 64),
                                                "[thresholds].calibration_runs", 1, 10**7),
-                         calibrate_on=calibrate_on)
+                         calibrate_on=calibrate_on,
+                         passes=_int(table.get("passes", 1), "[thresholds].passes", 1, 10))
     if mode == "sup" and not spec.margin >= 1.0:
         raise ValueError(f"[thresholds].margin must be >= 1, got {spec.margin}")
     if mode == "quantile" and not 0 < spec.false_alarm_rate < 1:

@@ -266,4 +266,11 @@ MUTATIONS = [
                  "return LoopConfig(**table, window_capacity=capacity,")],
          tests=["tests/test_designs.py::test_a_study_file_gets_the_robust_design_unless_it_names_"
                 "the_paper_loop"]),
+    dict(name="guard release force ignored",
+         defect="the reference release tracks zero clamp force whatever guard_release_force says",
+         edits=[("eabs_jax/closed_loop/step.py",
+                 "release_force = (jnp.minimum(Pa_star, cfg.guard_release_force) if cfg.guard_release_force",
+                 "release_force = (0.0 * Pa_star if cfg.guard_release_force")],
+         tests=["tests/test_robust_options.py::test_release_force_keeps_the_pad_on_the_disc_while_"
+                "the_guard_releases"]),
 ]
