@@ -173,13 +173,13 @@ def calibrated_thresholds(params, gains, options: LandingOptions, config) -> np.
 
 def loop_config(options: LandingOptions):
     """The paper's loop with the chosen scheme, or ``ROBUST_LOOP`` (``options.loop``)."""
-    from eabs_jax.closed_loop import ROBUST_LOOP, LoopConfig
+    from eabs_jax.closed_loop import design_loop
 
-    robust = ROBUST_LOOP if options.loop == "robust" else {"scheme": options.scheme}
-    return LoopConfig(factorization=options.factorization, ftc=options.ftc,
-                      load_transfer=options.load_transfer,
-                      window_capacity=int(options.window / options.dt) + 2,
-                      record_every=options.record_every, **robust)
+    scheme = {} if options.loop == "robust" else {"scheme": options.scheme}
+    return design_loop(options.loop, factorization=options.factorization, ftc=options.ftc,
+                       load_transfer=options.load_transfer,
+                       window_capacity=int(options.window / options.dt) + 2,
+                       record_every=options.record_every, **scheme)
 
 
 def fly(params, gains, scenario, thresholds, options: LandingOptions):

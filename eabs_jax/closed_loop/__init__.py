@@ -11,7 +11,8 @@ from eabs_jax.closed_loop.thresholds import (THRESHOLD_MODES, fault_free_peaks,
                                              thresholds_from_peaks)
 
 __all__ = ["DEFAULT_LOOP", "LOOP_DESIGNS", "LoopConfig", "LoopDesign", "LoopState",
-           "REFERENCES", "ROBUST_LOOP", "RunMetrics", "STATUS_NAMES", "Scenario", "SimResult", "StepSignals", "THRESHOLD_MODES", "check_gains",
+           "REFERENCES", "ROBUST_LOOP", "RunMetrics", "STATUS_NAMES", "Scenario", "SimResult",
+           "StepSignals", "THRESHOLD_MODES", "check_gains",
            "default_evaluation", "design_loop", "design_params", "design_polytope",
            "fault_free_peaks", "loop_design", "make_scenario", "paper_scenarios",
            "simulate", "simulate_jit", "thresholds_from_peaks"]

@@ -31,7 +31,7 @@ class LoopDesign(NamedTuple):
 
 #: Named loop designs.  ``mass_box`` is widened to hold the design mass (:func:`design_polytope`).
 LOOP_DESIGNS = {"robust": LoopDesign(dict(ROBUST_LOOP), 2.0, 1.3, (4500.0, 6500.0)),
-           "paper": LoopDesign({}, 1.0, 0.0, None)}
+                "paper": LoopDesign({}, 1.0, 0.0, None)}
 #: The design a run gets when none is named.
 DEFAULT_LOOP = "robust"
 
@@ -54,11 +54,11 @@ def design_params(name: str = DEFAULT_LOOP, runway="dry", nominal=None, **overri
     return make_params(runway, nominal, **{"mu_U": loop_design(name).mu_U, **overrides})
 
 
-def design_polytope(name: str, mass: float) -> dict | None:
-    """The design's mass box widened to hold ``mass`` (kg), as ``design_gains(...,
-    polytope=...)`` takes it; None for a design certified at its one mass."""
+def design_polytope(name: str, *masses: float) -> dict | None:
+    """The design's mass box widened to hold every one of ``masses`` (kg), as
+    ``design_gains(..., polytope=...)`` takes it; None for a design certified at its one mass."""
     box = loop_design(name).mass_box
     if box is None:
         return None
-    mass = float(np.asarray(mass))
-    return {"m": (min(box[0], mass), max(box[1], mass))}
+    masses = [float(np.asarray(m)) for m in masses]
+    return {"m": (min(box[0], *masses), max(box[1], *masses))}

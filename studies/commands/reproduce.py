@@ -120,14 +120,13 @@ def check_reproduce_step(dt, gains, params, factorization) -> None:
 
 
 def run_variants(params, args) -> dict:
-    from eabs_jax.closed_loop import LOOP_DESIGNS
+    from eabs_jax.closed_loop import loop_design
 
     out = {}
     for name, overrides in VARIANTS.items():
         options = _options(args, **overrides)
-        # the named loop's friction premise box (the paper's: mu_U = D, as ``params``)
-        params_loop = params._replace(mu_U=max(float(params.mu_U),
-                                               LOOP_DESIGNS[options.loop].mu_U))
+        # the named loop's friction premise box (the paper's, mu_U = 0: D, is ``params``')
+        params_loop = params._replace(mu_U=loop_design(options.loop).mu_U or params.mu_U)
         try:
             gains, meta = _gains(params_loop, options, None)
         except ValueError as err:  # infeasible synthesis is a result, reported as such

@@ -16,7 +16,7 @@ from eabs_jax.batch import (FAULT_NAMES, PRESET_NAMES, REPORTED_TRUE, RUNWAY_NAM
 from eabs_jax.batch.distributions import possible_values, support
 from eabs_jax.batch.sampling import COEFFICIENTS, MAX_RUNS
 from eabs_jax.closed_loop import (DEFAULT_LOOP, LOOP_DESIGNS, THRESHOLD_MODES, LoopConfig,
-                                  LoopDesign, loop_design)
+                                  LoopDesign, design_polytope, loop_design)
 from eabs_jax.evaluation import window_capacity
 from eabs_jax.faults import ACTUATOR_ONLY, SENSOR_ONLY
 from eabs_jax.params import PARAMETER_TABLE, Params, make_params
@@ -188,7 +188,9 @@ def parse_study(raw: dict, base_dir=Path("."), n: int | None = None) -> Study:
     space = _space(raw, t_final, dict(overrides))
     gains = _gains(raw.get("gains"), base_dir)
     if gains.design is not None and "polytope" not in raw.get("gains", {}) and design.mass_box:
-        gains = dataclasses.replace(gains, polytope=_design_box(design, space))
+        # the named loop's mass box widened to hold every sampled mass
+        box = design_polytope(named, *support(space.mass))
+        gains = dataclasses.replace(gains, polytope=tuple(box.items()))
     study = Study(str(st.get("name", "study")), seed, n_runs, t_final, dt, window, eval_start,
                   memory_mb, chunk, lane, bandwidth, loop, gains, overrides, space,
                   _thresholds(raw.get("thresholds", {}), base_dir), raw)
@@ -204,13 +206,6 @@ def _num(table, key, default, where):
 
 def _int(value, where, low, high):
     return integer(value, where, low, high)
-
-
-def _design_box(design: LoopDesign, space: SampleSpace) -> tuple:
-    """The named loop's mass box widened to hold every sampled mass, as ``GainsSpec.polytope``:
-    the default box of in-process gains (``[gains].polytope`` absent)."""
-    (low, high), (lo, hi) = design.mass_box, support(space.mass)
-    return (("m", (min(low, lo), max(high, hi))),)
 
 
 def _loop(table, window, dt, design: LoopDesign) -> LoopConfig:
