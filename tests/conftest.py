@@ -35,3 +35,19 @@ _session_folder("JAX_COMPILATION_CACHE_DIR", "eabs-xla-cache-", replace=False)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+
+#: Test files by their measured time (``pytest --durations=0`` summed per file, heaviest
+#: first).  With ``--dist loadfile`` a file runs whole on one worker, so the heaviest files go
+#: out first and the light ones fill in behind them (longest-processing-time scheduling); the
+#: rest keep their collection order after these.
+HEAVY_FIRST = ("test_examples.py", "test_bench.py", "test_closed_loop.py",
+               "test_robust_options.py", "test_notebooks.py", "test_tuning_lmi.py",
+               "test_claims.py", "test_batch.py", "test_montecarlo.py", "test_cli_reproduce.py",
+               "test_tuning.py", "test_loop_regression.py", "test_derivation_oracle.py",
+               "test_polytope.py", "test_result_integrity.py", "test_cli_simulate.py",
+               "test_verify.py", "test_slip_search.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))

@@ -329,6 +329,31 @@ def test_second_calibration_pass_flies_the_landings_with_the_first_passes_thresh
                             [pytest.approx(1.5), pytest.approx(0.75)]]
 
 
+def test_each_channel_calibrates_by_its_own_rule(tmp_path):
+    """``mode``, ``margin`` and ``false_alarm_rate`` as pairs [J1, J2]: J1 from the quantile
+    of its peaks, J2 from its sup times its own margin, each over the runs healthy on that
+    channel; one value still serves both channels."""
+    import tomllib
+
+    from studies.montecarlo.driver import thresholds_of_peaks
+
+    text = _toml(tmp_path).replace('mode = "sup"\nmargin = 1.5', 'mode = ["quantile", "sup"]\n'
+                                   'margin = [1.0, 3.0]\nfalse_alarm_rate = [0.1, 0.5]')
+    spec = parse_study(tomllib.loads(text)).thresholds
+    assert spec.channel(0) == ("quantile", 1.0, 0.1) and spec.channel(1) == ("sup", 3.0, 0.5)
+    rng = np.random.default_rng(0)
+    peaks = rng.uniform(0.0, 1.0, size=(200, 2))
+    healthy = np.ones((200, 2), bool)
+    healthy[:20, 1] = False                                     # actuator faults in these runs
+    peaks[:20, 1] = 10.0
+    values, counts, _ = thresholds_of_peaks(peaks, healthy, spec)
+    assert values[0] == pytest.approx(np.quantile(peaks[:, 0], 0.9))
+    assert values[1] == pytest.approx(3.0 * peaks[20:, 1].max()) and counts == [200, 180]
+    single = parse_study(tomllib.loads(_toml(tmp_path))).thresholds
+    assert single.channel(0) == single.channel(1) == (single.mode, single.margin,
+                                                       single.false_alarm_rate)
+
+
 def test_example_study_validates():
     study = load_study(Path(__file__).parents[1] / "studies" / "examples" / "study.toml")
     assert study.n == 2000 and set(study.reported_presets) == set(PRESET_NAMES)

@@ -115,6 +115,27 @@ def test_blend_equals_nonlinear_plant(runway, mass, factorization):
     assert (np.abs(f_closed - f_ts) / scale).max() <= 1e-10
 
 
+def test_lift_off_input_makes_the_model_the_plant_with_the_pad_off_the_disc():
+    """With the stack retracted past the contact point (Pa < 0) the plant's contact force is
+    max(Pa, 0); the linear model plus the lift-off input (what ``observer_contact`` adds to
+    both observers, with S = I) equals the plant again, and without it it does not."""
+    from eabs_jax.observers import lift_off_drift
+
+    p = make_params("wet")
+    x, u = sample_box_states(p, "paper", 400, seed=3)
+    x[::2, 2] *= -1.0                                     # half of them with the pad lifted
+    theta = jax.vmap(lambda xk: premises(xk[0], xk[1], p, p.nominal, "paper"))(x)
+    A = jax.vmap(lambda th: state_matrix(th, p, "paper"))(theta)
+    model = np.asarray(jax.vmap(lambda th, xk, uk: ts_rhs(th, xk, uk, p, "paper"))(theta, x, u))
+    lift = np.asarray(jax.vmap(lambda a, pa: lift_off_drift(a, pa, jnp.eye(4)))(A, x[:, 2]))
+    plant = np.asarray(jax.vmap(lambda xk, uk: plant_rhs(0.0, xk, uk, p))(x, u))
+    scale = np.abs(plant).max(axis=0)
+    np.testing.assert_allclose((model + lift) / scale, plant / scale, rtol=0, atol=1e-10)
+    assert np.all(lift[1::2] == 0.0)                     # pad pressing: nothing added
+    lifted_error = np.abs(model - plant)[::2] / scale
+    assert lifted_error[:, [1, 3]].min() > 1e-4           # the linear model alone is off
+
+
 @pytest.mark.parametrize("factorization", FACTORIZATIONS)
 def test_blend_not_exact_with_load_transfer(factorization):
     """With friction load transfer N1 depends on mu_m: error nonzero but bounded.

@@ -24,12 +24,12 @@ PRECISIONS = ("float64", "float32")
 #: robustness study studies/examples/robust.toml): friction estimated on line (the curve
 #: scale from a ground-speed-only estimate at 4.5 rad/s), momentum wheel speed for J1, the
 #: sensor correction and the guard (slip and wheel deceleration), guard release through the
-#: references, sensor fallback with a degraded target, the peak-slip search.
-#: ``LoopConfig(**ROBUST_LOOP)``.
+#: references, the pad's contact in the observers' model, sensor fallback with a degraded
+#: target, the peak-slip search.  ``LoopConfig(**ROBUST_LOOP)``.
 ROBUST_LOOP = dict(scheme="momentum", friction="estimated", scale_rate=10.0, guard=True,
                    guard_margin=0.05, scale_tracking=0.1, learn_gate=0.25, ftc_sensor="momentum",
                    guard_slip="both", guard_release="reference", guard_deceleration=150.0,
-                   brake_feedforward=True,
+                   observer_contact=True, brake_feedforward=True,
                    scale_friction="ground_speed", scale_bandwidth=4.5,
                    sensor_fallback=True, fallback_target_scale=0.8, sensor_suspect=0.5,
                    slip_search=True, slip_search_dither=0.1)
@@ -82,6 +82,11 @@ class LoopConfig(NamedTuple):
     the measured wheel speed's filtered derivative (bandwidth ``DECELERATION_BANDWIDTH``)
     shows the wheel decelerating faster than that, the wheel-deceleration release of
     production anti-skid systems (a sensor bias or slow drift does not hide it).
+    ``observer_contact``: both observers' model carries the pad's contact (the clamp force
+    acts on wheel and motor only while the pad presses, ``max(P_a, 0)`` as in the plant),
+    through the lifted part of the measured clamp force as a known input
+    (:func:`eabs_jax.observers.lift_off_drift`); false: the paper's linear model, which
+    explains a retracted stack as an actuator fault.
     ``slip_search``: lambda* follows the true curve's peak slip, found from the local
     friction-slip elasticity (:mod:`eabs_jax.estimation.slip_search`), with a sinusoidal dither
     of relative amplitude ``slip_search_dither`` on lambda* (0: none).
@@ -124,6 +129,7 @@ class LoopConfig(NamedTuple):
     guard_hold: float = 0.0
     guard_deceleration: float = 0.0
     guard_release_force: float = 0.0
+    observer_contact: bool = False
     slip_search: bool = False
     slip_search_dither: float = 0.0
     wheel_speed_bound: float = 0.0

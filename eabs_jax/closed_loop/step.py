@@ -30,7 +30,7 @@ from eabs_jax.evaluation import Evaluation, WindowState, residual_energy, window
 from eabs_jax.faults import fault_signal, latch
 from eabs_jax.gains import GainSet
 from eabs_jax.integrate import rk4_step, sampled_data_step
-from eabs_jax.observers import observer1_rhs, observer2_rhs, output_residual
+from eabs_jax.observers import lift_off_drift, observer1_rhs, observer2_rhs, output_residual
 from eabs_jax.params import Params
 from eabs_jax.plant import plant_rhs, project_state, wheel_slip
 from eabs_jax.ts import (TSModel, estimated_premises, measurement, membership_weights, premises,
@@ -293,9 +293,12 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
         xc2 = z2 + gains.Q @ ys
         A1, a1 = premise_terms(z1 + gains.Q @ ys, loop, fr.scale)
         A2, a2 = premise_terms(xc2, loop, fr.scale)
-        dz1 = observer1_rhs(z1, u, ys, A1, a1, gains, model.B, model.C, model.G)
+        # the pad's contact in the observers' model (A's clamp-force column is the same at
+        # every premise, so one term serves both)
+        known = lift_off_drift(A2, ys[2], gains.S) if cfg.observer_contact else 0.0
+        dz1 = observer1_rhs(z1, u, ys, A1, a1, gains, model.B, model.C, model.G, known)
         dz2, dfa = observer2_rhs(z2, fa_hat, u, ys, A2, a2, gains, model.B, model.C, model.G,
-                                 model.H)
+                                 model.H, known)
         dx = plant_rhs(tt, xs, u + jnp.sum(model.H[0] * fa_t), p, tau, cfg.load_transfer,
                        friction_scale_at(sc, tt))
         lo, hi = model.box.lower[0], model.box.upper[0]

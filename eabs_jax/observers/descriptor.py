@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from eabs_jax.plant import clamp_force
 from eabs_jax.ts.matrices import state_matrix_times
 
 
@@ -26,6 +27,21 @@ def descriptor_drift(A_theta, B, u, xcheck, S):
     and (22); ``A(theta) x`` over its structural non-zeros."""
     n_x = A_theta.shape[0]
     return S @ state_matrix_times(A_theta, xcheck[:n_x]) + (S @ B[:, 0]) * u
+
+
+def lift_off_drift(A_theta, y_clamp, S):
+    """``S A(theta)[:, 2] (max(P_a, 0) - P_a)`` at the measured clamp force ``y_clamp``.
+
+    The plant's pad presses on the disc, never pulls (:func:`eabs_jax.plant.clamp_force`): its
+    wheel and motor rows of eq. (8)-(9) see the contact force ``max(P_a, 0)``, while the linear
+    model of eq. (11) puts ``A(theta)[:, 2] P_a`` on them also when the stack has retracted
+    past the contact point (``P_a < 0``).  Added to dz/dt of (14) and (22), this known input
+    (the measured lifted part, zero while the pad presses) makes the observers' model the
+    plant's; their error dynamics are unchanged up to the clamp-force sensor's noise near
+    contact, so the certificates of Theorems 1-4 still hold for them.
+    """
+    lifted = clamp_force(y_clamp) - y_clamp
+    return S @ (A_theta[:, 2] * lifted)
 
 
 def initial_descriptor_estimate(y0, Q, n_fs: int):

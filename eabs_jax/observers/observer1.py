@@ -12,12 +12,15 @@ from eabs_jax.observers.descriptor import (descriptor_drift, initial_descriptor_
 from eabs_jax.ts.membership import blend
 
 
-def observer1_rhs(z, u, y, A_theta, alpha, gains, B, C, G):
+def observer1_rhs(z, u, y, A_theta, alpha, gains, B, C, G, known=0.0):
     """dz/dt of Observer 1, eq. (14), at its own premises' weights ``alpha`` and
-    ``A_theta = A(theta_hat)``: ``S (A x_check + B u) + W(alpha) (y - Cbar x_check)``."""
+    ``A_theta = A(theta_hat)``: ``S (A x_check + B u) + W(alpha) (y - Cbar x_check)``, plus
+    a ``known`` input of the model (:func:`eabs_jax.observers.descriptor.lift_off_drift`;
+    0 in the paper)."""
     xcheck = z + gains.Q @ y
     e_y = output_residual(y, xcheck, C, G)
-    return descriptor_drift(A_theta, B, u, xcheck, gains.S) + blend(alpha, gains.W1) @ e_y
+    return (descriptor_drift(A_theta, B, u, xcheck, gains.S) + blend(alpha, gains.W1) @ e_y
+            + known)
 
 
 def observer1_init(y0, gains, n_fs: int = 1):

@@ -14,8 +14,10 @@ from eabs_jax.observers.descriptor import (descriptor_drift, initial_descriptor_
 from eabs_jax.ts.membership import blend
 
 
-def observer2_rhs(z, fa_hat, u, y, A_theta, alpha, gains, B, C, G, H):
-    """(dz/dt, d fa_hat/dt) of Observer 2, eq. (22), at its premises' weights ``alpha``.
+def observer2_rhs(z, fa_hat, u, y, A_theta, alpha, gains, B, C, G, H, known=0.0):
+    """(dz/dt, d fa_hat/dt) of Observer 2, eq. (22), at its premises' weights ``alpha``; a
+    ``known`` input of the model (:func:`eabs_jax.observers.descriptor.lift_off_drift`; 0 in
+    the paper) is added to dz/dt.
 
     ``W_q`` and ``V_q`` act on the same residual, so they are blended in one pass over the
     stacked ``[W_q; V_q]``.
@@ -25,7 +27,7 @@ def observer2_rhs(z, fa_hat, u, y, A_theta, alpha, gains, B, C, G, H):
     n_xb = gains.W2.shape[1]
     correction = blend(alpha, jnp.concatenate([gains.W2, gains.V2], axis=1)) @ e_y
     dz = (descriptor_drift(A_theta, B, u + jnp.sum(H[0] * fa_hat), xcheck, gains.S)
-          + correction[:n_xb])
+          + correction[:n_xb] + known)
     dfa = correction[n_xb:] + gains.rho * fa_hat
     return dz, dfa
 

@@ -189,7 +189,8 @@ def thresholds_for(study: Study, runner: ChunkRunner, out: Path, progress: bool,
 
 def thresholds_of_peaks(peaks: np.ndarray, healthy: np.ndarray, spec) -> tuple:
     """``(thresholds, healthy-run counts, peak quantiles)`` of one calibration pass: each
-    channel's threshold from the peaks of the runs where that channel is healthy."""
+    channel's threshold from the peaks of the runs where that channel is healthy, by that
+    channel's rule (``spec.channel``)."""
     finite = np.isfinite(peaks)
     values, counts, quantiles = [], [], {}
     for channel in range(2):
@@ -200,8 +201,7 @@ def thresholds_of_peaks(peaks: np.ndarray, healthy: np.ndarray, spec) -> tuple:
                              "[thresholds].calibration_runs)")
         column = peaks[use, channel]
         both = np.stack([column, column], axis=1)
-        values.append(float(thresholds_from_peaks(both, spec.mode, spec.margin,
-                                                  spec.false_alarm_rate)[0]))
+        values.append(float(thresholds_from_peaks(both, *spec.channel(channel))[0]))
         counts.append(int(use.sum()))
         for q in (50, 90, 99, 100):
             quantiles.setdefault(f"q{q}", []).append(float(np.quantile(column, q / 100)))

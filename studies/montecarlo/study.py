@@ -40,7 +40,8 @@ STUDY_KEYS = ("name", "loop", "seed", "n", "t_final", "dt", "window", "eval_star
               "chunk_size", "lane_width", "reference_bandwidth")
 LOOP_KEYS = ("factorization", "scheme", "ftc", "load_transfer", "reference", "window", "friction",
              "guard", "guard_margin", "guard_slip", "guard_release", "guard_hold",
-             "guard_deceleration", "guard_release_force", "slip_search", "slip_search_dither",
+             "guard_deceleration", "guard_release_force", "observer_contact", "slip_search",
+             "slip_search_dither",
              "wheel_speed_bound", "ftc_sensor", "brake_feedforward", "sensor_fallback",
              "friction_bandwidth", "scale_rate", "scale_slip", "scale_friction",
              "scale_bandwidth",
@@ -62,16 +63,24 @@ class ThresholdSpec:
     ``passes``: the first calibration flies its landings with infinite thresholds; each further
     pass flies them again with the thresholds of the pass before, so that what an alarm
     switches on in the loop (the robust loop's degraded mode after a J1 alarm) is in the peaks.
+    ``mode``, ``margin`` and ``false_alarm_rate`` are one value for both channels or a pair
+    (J1, J2): a heavy-tailed J1 and a J2 whose fault-free peaks sit in a narrow noise band
+    want different rules.
     """
 
-    mode: str = "sup"
-    margin: float = 1.5
-    false_alarm_rate: float = 0.01
+    mode: str | tuple[str, str] = "sup"
+    margin: float | tuple[float, float] = 1.5
+    false_alarm_rate: float | tuple[float, float] = 0.01
     calibration_runs: int = 64
     calibrate_on: str = "fault_free"
     passes: int = 1
     values: tuple[float, float] | None = None
     file: str | None = None
+
+    def channel(self, index: int) -> tuple[str, float, float]:
+        """``(mode, margin, false_alarm_rate)`` of channel ``index`` (0: J1, 1: J2)."""
+        pick = lambda value: value[index] if isinstance(value, tuple) else value
+        return pick(self.mode), pick(self.margin), pick(self.false_alarm_rate)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -212,7 +221,7 @@ def _loop(table, window, dt, design: LoopDesign) -> LoopConfig:
     """``[loop]``: options over the named loop's (``[study].loop``)."""
     check_keys(table, LOOP_KEYS, "[loop]")
     for key in ("ftc", "load_transfer", "guard", "brake_feedforward", "sensor_fallback",
-                "slip_search"):
+                "slip_search", "observer_contact"):
         if key in table and not isinstance(table[key], bool):
             raise ValueError(f"[loop].{key} must be true or false")
     for key in ("guard_margin", "friction_bandwidth", "scale_rate", "learn_gate", "target_scale",
@@ -435,20 +444,36 @@ def _thresholds(table, base_dir) -> ThresholdSpec:
     if "file" in table:
         path = Path(path_value(table["file"], "[thresholds].file"))
         return ThresholdSpec(file=str(path if path.is_absolute() else Path(base_dir) / path))
-    mode = table.get("mode", "sup")
-    if mode not in THRESHOLD_MODES:
-        raise ValueError(f"[thresholds].mode must be one of {THRESHOLD_MODES}, got {mode!r}")
-    spec = ThresholdSpec(mode=mode, margin=_num(table, "margin", 1.5, "[thresholds]"),
-                         false_alarm_rate=_num(table, "false_alarm_rate", 0.01, "[thresholds]"),
+    spec = ThresholdSpec(mode=_per_channel(table, "mode", "sup", _mode),
+                         margin=_per_channel(table, "margin", 1.5, number),
+                         false_alarm_rate=_per_channel(table, "false_alarm_rate", 0.01, number),
                          calibration_runs=_int(table.get("calibration_runs", 64),
                                                "[thresholds].calibration_runs", 1, 10**7),
                          calibrate_on=calibrate_on,
                          passes=_int(table.get("passes", 1), "[thresholds].passes", 1, 10))
-    if mode == "sup" and not spec.margin >= 1.0:
-        raise ValueError(f"[thresholds].margin must be >= 1, got {spec.margin}")
-    if mode == "quantile" and not 0 < spec.false_alarm_rate < 1:
-        raise ValueError("[thresholds].false_alarm_rate must be in (0, 1)")
+    for channel in range(2):
+        mode, margin, rate = spec.channel(channel)
+        if mode == "sup" and not margin >= 1.0:
+            raise ValueError(f"[thresholds].margin must be >= 1, got {margin}")
+        if mode == "quantile" and not 0 < rate < 1:
+            raise ValueError(f"[thresholds].false_alarm_rate must be in (0, 1), got {rate}")
     return spec
+
+
+def _mode(value, field: str) -> str:
+    if value not in THRESHOLD_MODES:
+        raise ValueError(f"{field} must be one of {THRESHOLD_MODES}, got {value!r}")
+    return value
+
+
+def _per_channel(table, key: str, default, parse):
+    """One value for both channels, or a pair ``[J1, J2]`` (a tuple in the spec)."""
+    value = table.get(key, default)
+    if isinstance(value, list):
+        if len(value) != 2:
+            raise ValueError(f"[thresholds].{key} must be one value or [J1, J2], got {value!r}")
+        return tuple(parse(v, f"[thresholds].{key}[{i}]") for i, v in enumerate(value))
+    return parse(value, f"[thresholds].{key}")
 
 
 def _space_json(space: SampleSpace) -> dict:

@@ -273,4 +273,25 @@ MUTATIONS = [
                  "release_force = (0.0 * Pa_star if cfg.guard_release_force")],
          tests=["tests/test_robust_options.py::test_release_force_keeps_the_pad_on_the_disc_while_"
                 "the_guard_releases"]),
+    dict(name="lift-off input with the pad pressing",
+         defect="the observers' lift-off input uses the clamp force's positive part instead of "
+                "its lifted (negative) part",
+         edits=[("eabs_jax/observers/descriptor.py",
+                 "lifted = clamp_force(y_clamp) - y_clamp",
+                 "lifted = -clamp_force(y_clamp)")],
+         tests=["tests/test_ts.py::test_lift_off_input_makes_the_model_the_plant_with_the_pad_"
+                "off_the_disc"]),
+    dict(name="observer contact ignored in the loop",
+         defect="the closed loop never adds the lift-off input, whatever observer_contact says",
+         edits=[("eabs_jax/closed_loop/step.py",
+                 "known = lift_off_drift(A2, ys[2], gains.S) if cfg.observer_contact else 0.0",
+                 "known = 0.0")],
+         tests=["tests/test_robust_options.py::test_observer_contact_keeps_the_actuator_estimate_"
+                "quiet_while_the_pad_is_off_the_disc"]),
+    dict(name="per-channel threshold rules ignored",
+         defect="every channel is calibrated by J1's rule (mode, margin, false-alarm rate)",
+         edits=[("studies/montecarlo/driver.py",
+                 "values.append(float(thresholds_from_peaks(both, *spec.channel(channel))[0]))",
+                 "values.append(float(thresholds_from_peaks(both, *spec.channel(0))[0]))")],
+         tests=["tests/test_montecarlo.py::test_each_channel_calibrates_by_its_own_rule"]),
 ]
