@@ -6,6 +6,7 @@ the shipped text) and run with ``eabs`` from there; the gains come from in-proce
 (``[gains] design``) through the session's gains cache.  The montecarlo and verify runs also
 check DIR/report.html (parsed) and, for verify, the plain progress lines outside a terminal.
 """
+import dataclasses
 import json
 import re
 from html.parser import HTMLParser
@@ -215,6 +216,7 @@ def test_tune_on_the_robustness_study_flies_its_landings(workdir, monkeypatch, c
     import pyarrow.parquet as pq
 
     from eabs_jax.batch import base_key
+    from studies.montecarlo.driver import RunOptions, make_runner, thresholds_for
     from studies.montecarlo.study import load_study
     from studies.montecarlo.study_gains import study_gains
     from studies.tuning.study_landings import landing_traces
@@ -237,6 +239,16 @@ def test_tune_on_the_robustness_study_flies_its_landings(workdir, monkeypatch, c
         assert held[name]["missed"] == summary["missed_detection_rate"]
     th = held["tuned"]["thresholds"]
     assert th == tuned["thresholds"]
+    # the guard (rule "study", fa_guard 1): the study's own calibration on the guard's landings
+    guard = tuned["config"]["guard"]
+    assert guard["rule"] == "study" and guard["fa_guard"] == 1.0
+    own = dataclasses.replace(study, seed=guard["seed"], thresholds=dataclasses.replace(
+        study.thresholds, calibration_runs=guard["runs"]))
+    (workdir / "guard_calibration").mkdir()
+    again = thresholds_for(own, make_runner(own, study_gains(own), RunOptions(out=out)),
+                           workdir / "guard_calibration", progress=False)
+    assert tuned["floor"] == [again["J1_th"], again["J2_th"]]
+    assert tuned["floor"] != [calibrated["J1_th"], calibrated["J2_th"]]  # landings of its own
     runs = pq.read_table(out / "heldout_tuned" / "runs.parquet").to_pandas()
     trace, _, _ = landing_traces(study, study_gains(study).stack, 2)(
         base_key(held["tuned"]["seed"]), jnp.asarray(th))

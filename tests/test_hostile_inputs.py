@@ -555,6 +555,9 @@ CASES = [
     ("tune-landings-guard-seed", "tune",
      {"--config": tune_landings("[study]\ntrain_seed = 3\n[guard]\nfa_guard = 1.1\nseed = 3")},
      (), "[guard] seed"),
+    ("tune-landings-guard-rule", "tune",
+     {"--config": tune_landings('[guard]\nfa_guard = 1.1\nrule = "quantile"')}, (),
+     "[guard] rule"),
     # --- synth
     ("synth-eps-nan", "synth", {}, ("--eps", "nan"), "--eps"),
     ("synth-eps-negative", "synth", {}, ("--eps", "-1"), "--eps"),

@@ -63,6 +63,8 @@ def _run(tmp_path, text):
     (("[initial]", "[guard]\nfa_guard = 1.05\nruns = 0\n[initial]"), "runs must be >= 1"),
     (("[initial]", "[guard]\nruns = 64\n[initial]"), "needs fa_guard"),
     (("[initial]", "[guard]\nfa_guard = 1.05\nseed = 1\n[initial]"), "must differ from"),
+    (("[initial]", "[guard]\nfa_guard = 1.05\nrule = \"study\"\n[initial]"),
+     "\"study\" needs [montecarlo] study"),
 ])
 def test_bad_config_is_refused_before_any_work(tmp_path, capsys, edit, message):
     assert _run(tmp_path, TINY.replace(*edit)) == 2

@@ -171,12 +171,8 @@ def thresholds_for(study: Study, runner: ChunkRunner, out: Path, progress: bool,
             saved = {}  # a torn or foreign file: calibrate again and rewrite it
         if isinstance(saved, dict) and saved.get("key") == json.loads(json.dumps(key)):
             return {**saved, "source": "reused"}
-    values, history = (np.inf, np.inf), []
-    for _ in range(spec.passes):
-        peaks, healthy = calibration_peaks(study, runner, study.seed, spec.calibration_runs,
-                                           progress, thresholds=values)
-        values, counts, quantiles = thresholds_of_peaks(peaks, healthy, spec)
-        history.append([float(v) for v in values])
+    values, counts, quantiles, history, peaks = calibrate(study, runner, study.seed,
+                                                          spec.calibration_runs, progress)
     finite = np.isfinite(peaks)
     saved = {"J1_th": float(values[0]), "J2_th": float(values[1]), "key": key,
              "calibration_runs": int(peaks.shape[0]),
@@ -185,6 +181,22 @@ def thresholds_for(study: Study, runner: ChunkRunner, out: Path, progress: bool,
              **({} if spec.passes == 1 else {"passes": history})}
     storage.write_json_atomic(saved, path)
     return {**saved, "source": "calibrated"}
+
+
+def calibrate(study: Study, runner: ChunkRunner, seed: int, runs: int, progress: bool = False
+              ) -> tuple:
+    """``(thresholds, healthy-run counts, peak quantiles, thresholds per pass, last peaks)``:
+    the study's ``[thresholds]`` rule on ``runs`` calibration landings of the calibration stream
+    of ``seed``, ``passes`` times (the first at infinite thresholds, each further one at the
+    thresholds of the pass before)."""
+    spec = study.thresholds
+    values, history = (np.inf, np.inf), []
+    for _ in range(spec.passes):
+        peaks, healthy = calibration_peaks(study, runner, seed, runs, progress,
+                                           thresholds=values)
+        values, counts, quantiles = thresholds_of_peaks(peaks, healthy, spec)
+        history.append([float(v) for v in values])
+    return values, counts, quantiles, history, peaks
 
 
 def thresholds_of_peaks(peaks: np.ndarray, healthy: np.ndarray, spec) -> tuple:

@@ -12,8 +12,9 @@ study's distribution (runways, masses, speeds, faults) and fly the study's loop 
   step).
 * Guard: per channel the largest J peak of ``[guard] runs`` calibration landings where that
   channel is healthy, drawn and flown as the study calibrates (its ``calibrate_on``, the
-  calibration stream of ``[guard] seed``, infinite thresholds), times ``fa_guard``; every
-  iterate is projected onto it.
+  calibration stream of ``[guard] seed``, infinite thresholds), times ``fa_guard``; with
+  ``[guard] rule = "study"`` the study's own ``[thresholds]`` rule on those landings instead
+  of their largest peak; every iterate is projected onto it.
 * Held-out: the study itself, ``n_test`` landings at ``test_seed``, once at the initial and
   once at the tuned thresholds, summarised by the Monte-Carlo driver (binomial intervals).
 """
@@ -81,13 +82,17 @@ def training_objective(study, gains_stack, n: int, seed: int, weights, surrogate
     return objective
 
 
-def guard_floor(study, runner, runs: int, seed: int, fa_guard: float) -> np.ndarray:
-    """Per channel, the largest peak over ``runs`` calibration landings of the study's
-    distribution where that channel is healthy, drawn as the study calibrates (its
-    ``[thresholds] calibrate_on``, the calibration stream of ``seed``, infinite thresholds),
-    x ``fa_guard``."""
-    from studies.montecarlo.driver import calibration_peaks
+def guard_floor(study, runner, runs: int, seed: int, fa_guard: float,
+                rule: str = "sup") -> np.ndarray:
+    """Per channel, x ``fa_guard``: ``rule = "sup"``, the largest peak over ``runs``
+    calibration landings of the study's distribution where that channel is healthy, drawn as
+    the study calibrates (its ``[thresholds] calibrate_on``, the calibration stream of
+    ``seed``, infinite thresholds); ``rule = "study"``, the study's own ``[thresholds]`` rule
+    and passes calibrated on those landings."""
+    from studies.montecarlo.driver import calibrate, calibration_peaks
 
+    if rule == "study":
+        return np.asarray(calibrate(study, runner, seed, runs)[0]) * fa_guard
     peaks, healthy = calibration_peaks(study, runner, seed, runs)
     floor = []
     for channel, name in enumerate(("sensor", "actuator")):
@@ -172,11 +177,12 @@ def run_landing_tuning(config, out: Path, log=print) -> dict:
         f"t* = {study.window} s (not tuned)")
     floors = None
     if g.fa_guard is not None:
-        floor = guard_floor(study, runner, g.runs, g.seed, g.fa_guard)
+        floor = guard_floor(study, runner, g.runs, g.seed, g.fa_guard, g.rule)
         floors = lambda window, gains: floor
-        log(f"false-alarm guard: J_th >= the largest peak of the healthy channel over {g.runs} "
-            f"calibration landings (seed {g.seed}, {study.thresholds.calibrate_on}) x "
-            f"{g.fa_guard} = {floor.tolist()}")
+        rule = ("the largest peak of the healthy channel" if g.rule == "sup" else
+                "the study's [thresholds] rule")
+        log(f"false-alarm guard: J_th >= {rule} over {g.runs} calibration landings (seed "
+            f"{g.seed}, {study.thresholds.calibrate_on}) x {g.fa_guard} = {floor.tolist()}")
     objective = training_objective(study, gains.stack, s.n_train, s.train_seed, config.loss,
                                    config.surrogate)
     objective.window_bounds = (study.window, study.window)

@@ -58,15 +58,20 @@ class GuardSection:
     """False-alarm guard: a constraint, not a weight.
 
     With ``fa_guard`` set, ``runs`` fault-free calibration runs (noise keys from ``seed``, which
-    must differ from the training and held-out seeds) give per-channel floors
-    ``max(fault-free peak) x fa_guard`` and every iterate is projected onto ``J_th >= floor``.
-    The floor is recomputed at each iterate's t* (forward runs only), so it is always the
-    floor of the window actually used.
+    must differ from the training and held-out seeds) give per-channel floors and every
+    iterate is projected onto ``J_th >= floor``.  ``rule = "sup"``: the floor is
+    ``max(fault-free peak) x fa_guard``, recomputed at each iterate's t* (forward runs only),
+    so it is always the floor of the window actually used.  ``rule = "study"`` (only with
+    ``[montecarlo]``): the study's own ``[thresholds]`` rule (its mode, margin and
+    false-alarm rate per channel, its passes, its ``calibrate_on``) calibrated on the guard's
+    ``runs`` landings of ``seed``, x ``fa_guard``: the false-alarm guard the design itself is
+    calibrated to, on landings of its own.
     """
 
     fa_guard: float | None = None  # None: no guard; else >= 1
     runs: int = 128
     seed: int = 1000
+    rule: str = "sup"              # "sup" or "study"
 
 
 @dataclass(frozen=True)
@@ -111,6 +116,9 @@ class MonteCarloSection:
 
     study: str | None = None
 
+
+#: ``[guard] rule`` values, without and with ``[montecarlo]``.
+GUARD_RULES = {False: ("sup",), True: ("sup", "study")}
 
 #: The ``[study]`` keys a ``[montecarlo]`` tuning file keeps (the study file sets the rest).
 MONTECARLO_STUDY_KEYS = ("n_train", "n_test", "train_seed", "test_seed")
@@ -254,7 +262,7 @@ def _parse_montecarlo(raw: dict, base_dir: Path) -> TuneConfig:
                 f"at dt = {landings.dt:g} s")
     loss, surrogate = _parse_loss(raw)
     optimizer = _parse_optimizer(dict(raw.get("optimizer", {})))
-    guard = _parse_guard(dict(raw.get("guard", {})), study, "guard" in raw)
+    guard = _parse_guard(dict(raw.get("guard", {})), study, "guard" in raw, montecarlo=True)
     return TuneConfig(study, loss, surrogate, optimizer, guard=guard,
                       montecarlo=MonteCarloSection(str(path)), landings=landings)
 
@@ -292,8 +300,10 @@ def _parse_optimizer(o: dict) -> OptimizerSection:
     return OptimizerSection(**o)
 
 
-def _parse_guard(g: dict, study: StudySection, present: bool) -> GuardSection:
-    """The ``[guard]`` table: ``fa_guard >= 1``, ``runs >= 1``, a seed of its own."""
+def _parse_guard(g: dict, study: StudySection, present: bool,
+                 montecarlo: bool = False) -> GuardSection:
+    """The ``[guard]`` table: ``fa_guard >= 1``, ``runs >= 1``, a seed of its own, a rule of
+    ``GUARD_RULES`` (``"study"`` only on a Monte-Carlo study's landings)."""
     if present and "fa_guard" not in g:
         raise ValueError("[guard] needs fa_guard (>= 1, e.g. 1.05): the floor is the largest "
                          "fault-free calibration peak x fa_guard")
@@ -301,6 +311,10 @@ def _parse_guard(g: dict, study: StudySection, present: bool) -> GuardSection:
     for key, kind, low in (("fa_guard", float, 1.0), ("runs", int, 1), ("seed", int, 0)):
         if key in g:
             g[key] = _num("guard", key, g[key], kind, low)
+    if g.get("rule", "sup") not in GUARD_RULES[montecarlo]:
+        raise ValueError(f"[guard] rule must be one of {GUARD_RULES[montecarlo]}"
+                         + ("" if montecarlo else " (\"study\" needs [montecarlo] study)")
+                         + f", got {g['rule']!r}")
     guard = GuardSection(**g)
     if guard.fa_guard is not None and guard.seed in (study.train_seed, study.test_seed):
         raise ValueError(f"[guard] seed {guard.seed} must differ from train_seed "
