@@ -294,4 +294,11 @@ MUTATIONS = [
                  "values.append(float(thresholds_from_peaks(both, *spec.channel(channel))[0]))",
                  "values.append(float(thresholds_from_peaks(both, *spec.channel(0))[0]))")],
          tests=["tests/test_montecarlo.py::test_each_channel_calibrates_by_its_own_rule"]),
+    dict(name="tuning guard ignores the study's rule",
+         defect="[guard] rule = \"study\" gives the largest healthy peak x fa_guard, not the "
+                "study's own calibration rule on the guard's landings",
+         edits=[("studies/tuning/study_landings.py",
+                 'if rule == "study":',
+                 'if rule == "never":')],
+         tests=["tests/test_examples.py::test_tune_on_the_robustness_study_flies_its_landings"]),
 ]
