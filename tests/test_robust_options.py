@@ -177,7 +177,8 @@ def test_robust_loop_constant_is_the_committed_robust_study_loop():
     from studies.montecarlo.study import load_study
 
     root = Path(__file__).resolve().parents[1]
-    for path in ("studies/examples/robust.toml", "studies/bench/gpu_study.toml"):
+    for path in ("studies/examples/robust.toml", "studies/bench/gpu_study.toml",
+                 "studies/bench/cpu_study.toml"):
         loop = load_study(root / path).loop
         expected = LoopConfig(**ROBUST_LOOP)._replace(window_capacity=loop.window_capacity)
         assert loop == expected, path
@@ -325,6 +326,49 @@ def test_suspect_sensor_release_keeps_a_stuck_sensors_hidden_wheel_rolling(wide_
         assert bool(result.metrics.sensor_alarm)
         locked[suspect] = bool(result.metrics.lockup)
     assert locked == {0.0: True, ROBUST_LOOP["sensor_suspect"]: False}
+
+
+def test_degraded_mode_keeps_the_blind_wheels_of_the_full_stop_study_rolling(wide_gains):
+    """Two landings of the 20 s speed study (``studies/bench/cpu_study.toml``, seed 2) that
+    locked in the degraded mode with the degraded target 0.8 x lambda*, the wheel-speed sensor
+    stuck and set aside, at 5-7 m/s: 7560 (an actuator bias ends at 8.32 s while its estimate
+    still cancels it, and the clamp force overshoots its reference) and 3452 (a re-application
+    at 5.5 m/s).  The release on the measured clamp force above its reference
+    (``fallback_force_margin = 0.05``) keeps the first rolling, not the second; a degraded
+    target 0.6 x lambda* keeps both rolling, and so does the robust loop's, 0.8 x lambda*
+    above 20 m/s falling to 0.6 x lambda* at 10 m/s (``fallback_low_speed_scale``)."""
+    from pathlib import Path
+
+    from eabs_jax.batch import base_key
+    from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
+    from eabs_jax.closed_loop import ROBUST_LOOP
+    from eabs_jax.faults import FAULT_KINDS
+    from studies.landing import ROBUST_EVAL_START, ROBUST_THRESHOLDS
+    from studies.montecarlo.study import load_study
+
+    study = load_study(Path(__file__).resolve().parents[1] / "studies/bench/cpu_study.toml")
+    evaluation = default_evaluation(study.window, ROBUST_THRESHOLDS, ROBUST_EVAL_START)
+    designs = {"target 0.8": dict(fallback_target_scale=0.8),
+               "target 0.8, force release": dict(fallback_target_scale=0.8,
+                                                 fallback_force_margin=0.05),
+               "target 0.6": dict(fallback_target_scale=0.6),
+               "robust loop": {k: ROBUST_LOOP[k] for k in ("fallback_target_scale",
+                                                           "fallback_low_speed_scale")}}
+    locked = {}
+    for run in (7560, 3452):
+        sample = sample_run(study.space, base_key(study.seed), run)
+        assert int(sample.reported) == 0 and int(sample.sensor.kind) == FAULT_KINDS["stuck"]
+        for name, options in designs.items():
+            result = simulate(run_params(study.base_params("dry"), sample), wide_gains,
+                              run_scenario(sample, study.reference_bandwidth), sample.key,
+                              evaluation, dt=study.dt, t_final=11.0,
+                              config=study.loop._replace(**options))
+            assert bool(result.metrics.sensor_alarm), (run, name)
+            locked[run, name] = bool(result.metrics.lockup)
+    assert locked == {(7560, "target 0.8"): True, (7560, "target 0.8, force release"): False,
+                      (7560, "target 0.6"): False, (7560, "robust loop"): False,
+                      (3452, "target 0.8"): True, (3452, "target 0.8, force release"): True,
+                      (3452, "target 0.6"): False, (3452, "robust loop"): False}
 
 
 def test_release_force_keeps_the_pad_on_the_disc_while_the_guard_releases():

@@ -1,6 +1,7 @@
 """Static options and traced scenario of a closed-loop run."""
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -31,7 +32,8 @@ ROBUST_LOOP = dict(scheme="momentum", friction="estimated", scale_rate=10.0, gua
                    guard_slip="both", guard_release="reference", guard_deceleration=150.0,
                    observer_contact=True, brake_feedforward=True,
                    scale_friction="ground_speed", scale_bandwidth=4.5,
-                   sensor_fallback=True, fallback_target_scale=0.8, sensor_suspect=0.5,
+                   sensor_fallback=True, fallback_target_scale=0.8,
+                   fallback_low_speed_scale=0.6, sensor_suspect=0.5,
                    slip_search=True, slip_search_dither=0.1)
 
 
@@ -73,7 +75,17 @@ class LoopConfig(NamedTuple):
     (``guard_deceleration``) also reads the momentum wheel speed's deceleration, and with
     ``sensor_suspect`` > 0 it does so already while J1 is above ``sensor_suspect`` x its
     threshold (from the evaluation start): a stuck sensor can hide a wheel running into lock
-    before the alarm (0 = only after the alarm; in (0, 1)).
+    before the alarm (0 = only after the alarm; in (0, 1)).  ``fallback_low_speed_scale``
+    (in (0, ``fallback_target_scale``], needs ``sensor_fallback``; 0 = off): the degraded
+    target falls with the estimated ground speed, ``fallback_target_scale`` x lambda* above
+    ``FALLBACK_SCHEDULE_SPEEDS[1]``, this x lambda* below ``FALLBACK_SCHEDULE_SPEEDS[0]``,
+    linear between (the momentum wheel speed's error in slip units grows as 1/v, and a blind
+    wheel at low speed locks in tens of milliseconds).  ``fallback_force_margin`` (> 0,
+    needs ``sensor_fallback`` and ``guard``; 0 = off): in the degraded mode the guard also
+    releases while the measured clamp force exceeds the clamp-force reference by more than
+    that fraction (plus ``FORCE_GUARD_FLOOR``): with the wheel-speed sensor set aside, the
+    clamp-force sensor is what still sees a force overshoot (the end of an actuator fault that
+    the compensation still cancels, a re-application) before the wheel can lock.
     ``guard_release``: ``"reverse"`` (``u = -i_max`` while released) or ``"reference"`` (the
     clamp-force and motor-speed references go to zero, or to ``guard_release_force`` (N, at most
     the current target) for the clamp force, so that the pad stays on the disc, and re-apply
@@ -138,6 +150,8 @@ class LoopConfig(NamedTuple):
     sensor_fallback: bool = False
     fallback_target_scale: float = 1.0
     sensor_suspect: float = 0.0
+    fallback_low_speed_scale: float = 0.0
+    fallback_force_margin: float = 0.0
     friction_bandwidth: float = FRICTION_BANDWIDTH
     scale_rate: float = SCALE_RATE
     scale_slip: str = "measured"
@@ -207,6 +221,20 @@ class LoopConfig(NamedTuple):
             raise ValueError("sensor_suspect widens the degraded mode's deceleration release: "
                              "it needs sensor_fallback = true, guard = true and "
                              "guard_deceleration > 0")
+        if not (math.isfinite(self.fallback_force_margin) and self.fallback_force_margin >= 0):
+            raise ValueError(f"fallback_force_margin must be a finite number >= 0, got "
+                             f"{self.fallback_force_margin!r}")
+        if self.fallback_force_margin and not (self.sensor_fallback and self.guard):
+            raise ValueError("fallback_force_margin releases the brake in the degraded mode: it "
+                             "needs sensor_fallback = true and guard = true")
+        if not (math.isfinite(self.fallback_low_speed_scale)
+                and 0.0 <= self.fallback_low_speed_scale <= self.fallback_target_scale):
+            raise ValueError(f"fallback_low_speed_scale must be in (0, fallback_target_scale "
+                             f"= {self.fallback_target_scale}] (0 = off), got "
+                             f"{self.fallback_low_speed_scale!r}")
+        if self.fallback_low_speed_scale and not self.sensor_fallback:
+            raise ValueError("fallback_low_speed_scale lowers the degraded target after a sensor "
+                             "alarm: it needs sensor_fallback = true")
         if self.fallback_target_scale != 1.0 and not self.sensor_fallback:
             raise ValueError("fallback_target_scale applies after a sensor alarm only with "
                              "sensor_fallback = true")

@@ -48,6 +48,12 @@ FALLBACK_RAMP = 1.0
 DECELERATION_BANDWIDTH = 50.0
 #: Time (s) over which the dither of the peak-slip search fades out before the evaluation start.
 SEARCH_TAPER = 0.25
+#: Ground speeds (m/s) between which the degraded target moves from ``fallback_target_scale``
+#: (above) to ``fallback_low_speed_scale`` (below) x lambda*.
+FALLBACK_SCHEDULE_SPEEDS = (10.0, 20.0)
+#: Clamp force (N) by which the measured force must exceed ``(1 + fallback_force_margin)`` x
+#: the reference before the degraded mode's force release acts (25 sigma_P: never noise).
+FORCE_GUARD_FLOOR = 500.0
 
 
 class LoopState(NamedTuple):
@@ -168,6 +174,25 @@ def guard_releases(slip_controller, slip_momentum, v_f, slip_star, cfg: LoopConf
     return controller | momentum
 
 
+def degraded_target_scale(v_hat, cfg: LoopConfig):
+    """The degraded mode's lambda* / lambda*: ``fallback_target_scale``, or with
+    ``fallback_low_speed_scale`` set, that scale above ``FALLBACK_SCHEDULE_SPEEDS[1]`` falling
+    linearly in the estimated ground speed ``v_hat`` to ``fallback_low_speed_scale`` at
+    ``FALLBACK_SCHEDULE_SPEEDS[0]`` and below."""
+    if not cfg.fallback_low_speed_scale:
+        return cfg.fallback_target_scale
+    low, high = FALLBACK_SCHEDULE_SPEEDS
+    weight = jnp.clip((v_hat - low) / (high - low), 0.0, 1.0)
+    return cfg.fallback_low_speed_scale + weight * (cfg.fallback_target_scale
+                                                    - cfg.fallback_low_speed_scale)
+
+
+def force_overshoot(y_clamp, Pa_r, margin):
+    """Degraded-mode force release: the measured clamp force ``y_P`` above the clamp-force
+    reference, ``y_P > (1 + margin) Pa_r + FORCE_GUARD_FLOOR``."""
+    return y_clamp > (1.0 + margin) * Pa_r + FORCE_GUARD_FLOOR
+
+
 def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_step):
     """Advance one step ``k``; returns (new state, StepSignals at the step start).
 
@@ -230,9 +255,12 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
         # degraded mode: without the wheel-speed sensor a search that raised lambda* above the
         # design target gives that up (over the same ramp)
         slip_star = slip_star - state.fallback * jnp.maximum(slip_star - slip_design, 0.0)
-    if cfg.ftc and cfg.sensor_fallback and cfg.fallback_target_scale != 1.0:
-        # degraded mode: without the wheel-speed sensor, a target further below the peak
-        slip_star = (1.0 - (1.0 - cfg.fallback_target_scale) * state.fallback) * slip_star
+    if cfg.ftc and cfg.sensor_fallback and (cfg.fallback_target_scale != 1.0
+                                            or cfg.fallback_low_speed_scale):
+        # degraded mode: without the wheel-speed sensor, a target further below the peak (and
+        # with fallback_low_speed_scale further still as the aircraft slows)
+        degraded = degraded_target_scale(v_hat, cfg)
+        slip_star = (1.0 - (1.0 - degraded) * state.fallback) * slip_star
     triggered = (guard_releases(slip_hat, slip_momentum, v_f, slip_star, cfg, p) if cfg.guard
                  else jnp.zeros((), bool))
     wheel_lowpass = state.wheel_lowpass    # held unless the deceleration guard or the search
@@ -255,6 +283,11 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
                 suspect = suspect | ((t >= loop.evaluation.start) & (
                     state.J[0] > cfg.sensor_suspect * loop.evaluation.thresholds[0]))
             triggered = triggered | (suspect & (momentum_deceleration > cfg.guard_deceleration))
+    if cfg.guard and cfg.ftc and cfg.sensor_fallback and cfg.fallback_force_margin:
+        # degraded mode: with the wheel-speed sensor set aside, a clamp force above the
+        # reference is released before the wheel it would lock can be seen
+        triggered = triggered | ((state.fallback > 0.0) & force_overshoot(
+            y[2], state.ref.Pa_r, cfg.fallback_force_margin))
     if (cfg.guard and cfg.guard_deceleration) or cfg.slip_search:
         wheel_lowpass = wheel_lowpass_next
     guard = triggered | (state.guard_hold > 0.0)

@@ -98,7 +98,7 @@ MUTATIONS = [
     dict(name="sensor fallback: target not degraded",
          defect="after a J1 alarm lambda* stays at its full value",
          edits=[("eabs_jax/closed_loop/step.py",
-                 "slip_star = (1.0 - (1.0 - cfg.fallback_target_scale) * state.fallback) * slip_star",
+                 "slip_star = (1.0 - (1.0 - degraded) * state.fallback) * slip_star",
                  "slip_star = slip_star")],
          tests=["tests/test_robust_options.py::test_momentum_wheel_speed_and_residual_ignore_"
                 "the_runway_and_see_only_sensor_faults"]),
@@ -301,4 +301,19 @@ MUTATIONS = [
                  'if rule == "study":',
                  'if rule == "never":')],
          tests=["tests/test_examples.py::test_tune_on_the_robustness_study_flies_its_landings"]),
+    dict(name="degraded target without its low-speed schedule",
+         defect="the degraded mode keeps fallback_target_scale x lambda* at every speed, "
+                "whatever fallback_low_speed_scale says",
+         edits=[("eabs_jax/closed_loop/step.py",
+                 "    if not cfg.fallback_low_speed_scale:\n        return cfg.fallback_target_scale",
+                 "    if True:\n        return cfg.fallback_target_scale")],
+         tests=["tests/test_robust_options.py::test_degraded_mode_keeps_the_blind_wheels_of_the_"
+                "full_stop_study_rolling"]),
+    dict(name="degraded-mode force release never fires",
+         defect="the force release compares the clamp force with an unreachable bound",
+         edits=[("eabs_jax/closed_loop/step.py",
+                 "return y_clamp > (1.0 + margin) * Pa_r + FORCE_GUARD_FLOOR",
+                 "return y_clamp > 1e12 + 0.0 * Pa_r")],
+         tests=["tests/test_robust_options.py::test_degraded_mode_keeps_the_blind_wheels_of_the_"
+                "full_stop_study_rolling"]),
 ]
