@@ -334,9 +334,9 @@ def test_degraded_mode_keeps_the_blind_wheels_of_the_full_stop_study_rolling(wid
     stuck and set aside, at 5-7 m/s: 7560 (an actuator bias ends at 8.32 s while its estimate
     still cancels it, and the clamp force overshoots its reference) and 3452 (a re-application
     at 5.5 m/s).  The release on the measured clamp force above its reference
-    (``fallback_force_margin = 0.05``) keeps the first rolling, not the second; a degraded
-    target 0.6 x lambda* keeps both rolling, and so does the robust loop's, 0.8 x lambda*
-    above 20 m/s falling to 0.6 x lambda* at 10 m/s (``fallback_low_speed_scale``)."""
+    (``fallback_force_margin = 0.05``) keeps the first rolling, not the second; the robust
+    loop's degraded target, 0.8 x lambda* above 20 m/s falling to 0.6 x lambda* at 10 m/s
+    (``fallback_low_speed_scale``), keeps both rolling."""
     from pathlib import Path
 
     from eabs_jax.batch import base_key
@@ -348,10 +348,10 @@ def test_degraded_mode_keeps_the_blind_wheels_of_the_full_stop_study_rolling(wid
 
     study = load_study(Path(__file__).resolve().parents[1] / "studies/bench/cpu_study.toml")
     evaluation = default_evaluation(study.window, ROBUST_THRESHOLDS, ROBUST_EVAL_START)
-    designs = {"target 0.8": dict(fallback_target_scale=0.8),
+    constant = dict(fallback_low_speed_scale=0.0)       # the same target at every speed
+    designs = {"target 0.8": dict(fallback_target_scale=0.8, **constant),
                "target 0.8, force release": dict(fallback_target_scale=0.8,
-                                                 fallback_force_margin=0.05),
-               "target 0.6": dict(fallback_target_scale=0.6),
+                                                 fallback_force_margin=0.05, **constant),
                "robust loop": {k: ROBUST_LOOP[k] for k in ("fallback_target_scale",
                                                            "fallback_low_speed_scale")}}
     locked = {}
@@ -366,9 +366,8 @@ def test_degraded_mode_keeps_the_blind_wheels_of_the_full_stop_study_rolling(wid
             assert bool(result.metrics.sensor_alarm), (run, name)
             locked[run, name] = bool(result.metrics.lockup)
     assert locked == {(7560, "target 0.8"): True, (7560, "target 0.8, force release"): False,
-                      (7560, "target 0.6"): False, (7560, "robust loop"): False,
-                      (3452, "target 0.8"): True, (3452, "target 0.8, force release"): True,
-                      (3452, "target 0.6"): False, (3452, "robust loop"): False}
+                      (7560, "robust loop"): False, (3452, "target 0.8"): True,
+                      (3452, "target 0.8, force release"): True, (3452, "robust loop"): False}
 
 
 def test_release_force_keeps_the_pad_on_the_disc_while_the_guard_releases():

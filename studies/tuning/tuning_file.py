@@ -141,7 +141,10 @@ class TuneConfig:
         return {"study": asdict(self.study), "loss": self.loss._asdict(),
                 "surrogate": self.surrogate._asdict(), "optimizer": asdict(self.optimizer),
                 "initial": asdict(self.initial), "lmi": asdict(self.lmi),
-                "guard": asdict(self.guard),
+                # the default rule is left out, as before the key existed: a configuration
+                # recorded then keeps its fingerprint
+                "guard": {k: v for k, v in asdict(self.guard).items()
+                          if (k, v) != ("rule", "sup")},
                 **({} if self.montecarlo.study is None else
                    {"montecarlo": asdict(self.montecarlo)})}
 
