@@ -13,7 +13,7 @@ import jax
 import numpy as np
 
 from eabs_jax.batch import (REPORTED_TRUE, ChannelSpace, ChunkRunner, SampleSpace, base_key,
-                            chunk_size_for, choice, fixed, normal, sample_run, to_columns,
+                            chunk_size_for, choice, chunks, fixed, normal, sample_run, to_columns,
                             uniform)
 from eabs_jax.batch.distributions import draw
 from eabs_jax.closed_loop import LoopConfig
@@ -174,3 +174,66 @@ def test_program_cache_key_follows_the_closure_and_bad_files_are_misses(tmp_path
     (tmp_path / "k.bin").write_bytes(b"not a program")
     (tmp_path / "k.json").write_text('{"namedtuples": []}')
     assert cache.load("k") is None and cache.load("absent") is None
+
+
+def test_lanes_end_once_their_runs_stop_and_rows_keep_the_whole_horizon():
+    """The chunk program sorts runs into lanes by a guess of their braking time and skips a
+    lane's segments once its runs have stopped (low touchdown speeds on four runways, so the
+    1.2 s horizon sees runs stop early, late and not at all).  Rows do not depend on the chunk
+    (one chunk of 12 with half a lane of padding, or chunks of 4: other lanes, other lane
+    positions, other lanes skipped), bit for bit; against the run's whole-horizon
+    ``simulate_jit`` in index order at the same lane width every alarm, count and status is
+    the same and every value agrees to a few ulp (the segmented program fuses some
+    multiply-adds differently)."""
+    from eabs_jax.batch import PRESET_NAMES, run_params, run_scenario, stack_gains
+    from eabs_jax.closed_loop import default_evaluation
+    from eabs_jax.closed_loop.simulate import simulate_jit
+    from eabs_jax.params import make_params
+    from studies.bench.bench_gains import standin_gains
+
+    kinds = choice([0, 1, 3])
+    space = SampleSpace(uniform(4500, 5500), uniform(5.3, 14.0), choice([0, 1, 2, 3]),
+                        REPORTED_TRUE, (("scale", uniform(0.9, 1.1)),) * 4, None, fixed(1.0),
+                        fixed(1.0),
+                        ChannelSpace(kinds, uniform(0.3, 0.5), fixed(np.inf),
+                                     (uniform(4, 8),) * 7, fixed(1.0), fixed(0.0)),
+                        ChannelSpace(kinds, uniform(0.3, 0.5), fixed(0.5),
+                                     (uniform(-8, -4),) * 7, fixed(1.0), fixed(0.0)))
+    gains = stack_gains([standin_gains(make_params(p)) for p in PRESET_NAMES])
+    evaluation = default_evaluation(0.2, (1.0, 0.05), 0.2)
+    config = LoopConfig(window_capacity=202)
+    base, n_steps, lane = make_params(), 1200, 4
+    indices = np.arange(3, 13)                     # 10 runs
+    by_chunk = {}
+    for size in (12, 4):
+        runner = ChunkRunner(space, base, gains, config, 1e-3, n_steps, size, lane_width=lane)
+        parts = [to_columns(*runner.run(base_key(3), c, evaluation)[1:])
+                 for c in chunks(indices, size)]
+        by_chunk[size] = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    rows = by_chunk[12]
+    order = runner.lane_order(base_key(3), indices[:4], False)
+    assert not np.array_equal(order, np.arange(4))                # the lanes are reordered
+
+    def one(index):
+        sample = sample_run(space, base_key(3), index)
+        g = jax.tree_util.tree_map(lambda a: a[sample.reported], gains)
+        return simulate_jit(run_params(base, sample), g, run_scenario(sample), sample.key,
+                            evaluation, 1e-3, n_steps, config).metrics
+
+    full = jax.jit(jax.vmap(one))
+    padded = np.concatenate([indices, np.full(2, indices[-1])]).astype(np.uint32)
+    metrics = [full(padded[i:i + lane]) for i in range(0, padded.size, lane)]
+    metrics = jax.tree_util.tree_map(lambda *m: np.concatenate(m)[:indices.size], *metrics)
+    samples = jax.vmap(lambda i: sample_run(space, base_key(3), i))(indices.astype(np.uint32))
+    reference = to_columns(jax.tree_util.tree_map(np.asarray, samples), metrics)
+    stopped = np.isfinite(rows["stopping_time"])
+    assert 0 < stopped.sum() < indices.size                      # some stop, some do not
+    assert len(np.unique(rows["stopping_time"][stopped])) > 1
+    for name, column in reference.items():
+        a, b, c = rows[name], by_chunk[4][name], column
+        floating = a.dtype.kind == "f"
+        assert np.array_equal(a, b, equal_nan=floating), name
+        if floating:
+            assert np.allclose(a, c, rtol=1e-12, atol=1e-14, equal_nan=True), (name, a - c)
+        else:
+            assert np.array_equal(a, c), name

@@ -328,6 +328,40 @@ def test_suspect_sensor_release_keeps_a_stuck_sensors_hidden_wheel_rolling(wide_
     assert locked == {0.0: True, ROBUST_LOOP["sensor_suspect"]: False}
 
 
+def test_low_speed_suspect_keeps_the_wheels_of_sensors_stuck_before_their_alarm_rolling(
+        wide_gains):
+    """Two landings of the 20 s speed study (``studies/bench/cpu_study.toml``, seed 2, both on
+    Burckhardt's surface) whose wheel-speed sensor sticks at 14-20 m/s: the wheel runs into lock
+    0.3 s later, before J1's alarm, while J1 is still below half its threshold.  With the
+    suspect fraction falling from 0.5 to 0.3 x 0.5 of the threshold between 20 and 10 m/s
+    (``sensor_suspect_low_speed``) the deceleration release reads the momentum wheel speed in
+    time and both keep rolling."""
+    from pathlib import Path
+
+    from eabs_jax.batch import base_key
+    from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
+    from eabs_jax.closed_loop import ROBUST_LOOP
+    from eabs_jax.faults import FAULT_KINDS
+    from studies.landing import ROBUST_EVAL_START, ROBUST_THRESHOLDS
+    from studies.montecarlo.study import load_study
+
+    study = load_study(Path(__file__).resolve().parents[1] / "studies/bench/cpu_study.toml")
+    assert study.loop.sensor_suspect_low_speed == ROBUST_LOOP["sensor_suspect_low_speed"]
+    evaluation = default_evaluation(study.window, ROBUST_THRESHOLDS, ROBUST_EVAL_START)
+    locked = {}
+    for run, t_final in ((16592, 7.0), (39870, 7.0)):
+        sample = sample_run(study.space, base_key(study.seed), run)
+        assert int(sample.runway) == 4 and int(sample.sensor.kind) == FAULT_KINDS["stuck"]
+        for low in (0.0, ROBUST_LOOP["sensor_suspect_low_speed"]):
+            result = simulate(run_params(study.base_params("dry"), sample), wide_gains,
+                              run_scenario(sample, study.reference_bandwidth), sample.key,
+                              evaluation, dt=study.dt, t_final=t_final,
+                              config=study.loop._replace(sensor_suspect_low_speed=low))
+            locked[run, low] = bool(result.metrics.lockup)
+    assert locked == {(16592, 0.0): True, (16592, 0.3): False,
+                      (39870, 0.0): True, (39870, 0.3): False}
+
+
 def test_degraded_mode_keeps_the_blind_wheels_of_the_full_stop_study_rolling(wide_gains):
     """Two landings of the 20 s speed study (``studies/bench/cpu_study.toml``, seed 2) that
     locked in the degraded mode with the degraded target 0.8 x lambda*, the wheel-speed sensor

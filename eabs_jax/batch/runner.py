@@ -1,5 +1,5 @@
-"""Chunked, vmapped batch runner over all local devices: sample -> ``vmap(simulate_jit)`` ->
-per-run metrics.
+"""Chunked, vmapped batch runner over all local devices: sample -> the closed loop of a lane
+of runs (``run_batch``) -> per-run metrics.
 
 A chunk's sample axis is split over a 1-D ``Mesh`` of ``jax.local_devices()`` by
 ``NamedSharding(mesh, P("runs"))`` (no pmap) and every device runs the same single-device
@@ -8,6 +8,11 @@ so no collective is needed, and one program everywhere makes rows bitwise identi
 the number of devices.  The chunk size is fixed for a runner; the last chunk is padded
 (repeating its last index) and the padding dropped explicitly on the host.  Memory does not
 grow with the horizon (``record_every=0``; the residual window is a ring buffer in the carry).
+
+A lane ends once all its runs have stopped (``v <= v_L``), so the runs of a chunk are put in
+lanes in the order of a guess of their braking time (``v0`` over the true curve's peak
+friction): runs that stop early share lanes that end early.  A run's metrics do not depend on
+its lane or on when the lane ended (``tests/test_batch.py``).
 """
 from __future__ import annotations
 
@@ -24,7 +29,7 @@ from eabs_jax.batch.program_cache import fingerprint
 from eabs_jax.batch.sampling import RunSample, SampleSpace, run_params, run_scenario, sample_run
 from eabs_jax.closed_loop.config import LoopConfig
 from eabs_jax.closed_loop.metrics import RunMetrics
-from eabs_jax.closed_loop.simulate import simulate_jit
+from eabs_jax.closed_loop.simulate import run_batch, runway_peak_friction
 from eabs_jax.evaluation import Evaluation
 from eabs_jax.gains import GainSet
 from eabs_jax.params import Params
@@ -91,22 +96,27 @@ class ChunkRunner:
         self.chunk_size = int(math.ceil(max(chunk_size, 1) / unit) * unit)
         config = config._replace(record_every=0)
 
-        def one(key0, index, fault_free, evaluation, gains_stack):
-            sample = sample_run(space, key0, index, fault_free)
-            gains_run = jax.tree_util.tree_map(lambda g: g[sample.reported], gains_stack)
-            params = run_params(base, sample)
-            result = simulate_jit(params, gains_run, run_scenario(sample, reference_bandwidth),
-                                  sample.key, evaluation, dt, n_steps, config)
-            return sample, result.metrics
+        def lane(key0, ix, live, fault_free, evaluation, gains_stack):
+            def make_run(index):
+                sample = sample_run(space, key0, index, fault_free)
+                gains_run = jax.tree_util.tree_map(lambda g: g[sample.reported], gains_stack)
+                return (run_params(base, sample), gains_run,
+                        run_scenario(sample, reference_bandwidth), sample.key)
 
-        lane = jax.vmap(one, in_axes=(None, 0, None, None, None))
+            samples = jax.vmap(lambda i: sample_run(space, key0, i, fault_free))(ix)
+            return samples, run_batch(make_run, ix, live, evaluation, dt, n_steps, config)
 
-        def local(indices, key0, fault_free, evaluation, gains_stack):
-            lanes = indices.reshape(-1, lane_width)
-            out = jax.lax.map(lambda ix: lane(key0, ix, fault_free, evaluation, gains_stack),
+        def local(batched, key0, fault_free, evaluation, gains_stack):
+            lanes = jax.tree_util.tree_map(lambda a: a.reshape(-1, lane_width), batched)
+            out = jax.lax.map(lambda lv: lane(key0, *lv, fault_free, evaluation, gains_stack),
                               lanes)
             return jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), out)
 
+        def braking_time_guess(key0, index, fault_free):
+            sample = sample_run(space, key0, index, fault_free)
+            return sample.v0 / runway_peak_friction(run_params(base, sample))
+
+        self._guess = jax.jit(jax.vmap(braking_time_guess, (None, 0, None)))
         closure = None if programs is None else fingerprint(
             "ChunkRunner", space, base, config, float(dt), int(n_steps), lane_width,
             float(reference_bandwidth))
@@ -114,21 +124,29 @@ class ChunkRunner:
         self._gains = gains
         self.programs = programs
 
-    def _arguments(self, padded, key0, evaluation: Evaluation, fault_free: bool):
+    def _arguments(self, padded, live, key0, evaluation: Evaluation, fault_free: bool):
         # fixed dtypes (no weak types): every chunk matches the compiled signature
         evaluation = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), evaluation)
-        return (padded.astype(np.uint32), key0, np.asarray(fault_free, bool), evaluation,
-                self._gains)
+        return ((padded.astype(np.uint32), np.asarray(live, bool)), key0,
+                np.asarray(fault_free, bool), evaluation, self._gains)
 
     def compile(self, key0, evaluation: Evaluation) -> dict:
         """Compile the chunk program now (the first :meth:`run` would); returns its timing,
         ``{"trace_s", "compile_s", "program"}`` (empty when it was already compiled;
         ``program``: "traced", "exported" or "loaded", see :class:`DeviceMap`).  Calibration and
         study runs share the program (``fault_free`` and the thresholds are arguments)."""
-        if self._devices.compile(*self._arguments(np.zeros(self.chunk_size, np.int64), key0,
-                                                  evaluation, False)) == 0.0:
+        size = self.chunk_size
+        if self._devices.compile(*self._arguments(np.zeros(size, np.int64), np.ones(size, bool),
+                                                  key0, evaluation, False)) == 0.0:
             return {}
         return dict(self._devices.timing)
+
+    def lane_order(self, key0, indices: np.ndarray, fault_free: bool) -> np.ndarray:
+        """The chunk's runs in lane order: ascending guess of the braking time (stable)."""
+        padded = np.concatenate([indices, np.full(self.chunk_size - indices.size, indices[-1])])
+        guess = np.asarray(self._guess(key0, padded.astype(np.uint32),
+                                       np.asarray(fault_free, bool)))[:indices.size]
+        return np.argsort(guess, kind="stable")
 
     def run(self, key0, indices, evaluation: Evaluation, fault_free: bool = False
             ) -> ChunkResult:
@@ -137,9 +155,13 @@ class ChunkRunner:
         n = indices.size
         if not 0 < n <= self.chunk_size:
             raise ValueError(f"a chunk holds 1..{self.chunk_size} runs, got {n}")
-        padded = np.concatenate([indices, np.full(self.chunk_size - n, indices[-1])])
-        outputs = self._devices(*self._arguments(padded, key0, evaluation, fault_free))
-        samples, metrics = gather(outputs, n)
+        order = self.lane_order(key0, indices, fault_free)
+        padded = np.concatenate([indices[order], np.full(self.chunk_size - n, indices[-1])])
+        live = np.arange(self.chunk_size) < n
+        outputs = self._devices(*self._arguments(padded, live, key0, evaluation, fault_free))
+        rows = np.empty(n, np.int64)
+        rows[order] = np.arange(n)      # row of each run in lane order
+        samples, metrics = jax.tree_util.tree_map(lambda a: a[rows], gather(outputs, n))
         return ChunkResult(indices, samples, metrics)
 
 

@@ -34,6 +34,7 @@ ROBUST_LOOP = dict(scheme="momentum", friction="estimated", scale_rate=10.0, gua
                    scale_friction="ground_speed", scale_bandwidth=4.5,
                    sensor_fallback=True, fallback_target_scale=0.8,
                    fallback_low_speed_scale=0.6, sensor_suspect=0.5,
+                   sensor_suspect_low_speed=0.3,
                    slip_search=True, slip_search_dither=0.1)
 
 
@@ -75,7 +76,13 @@ class LoopConfig(NamedTuple):
     (``guard_deceleration``) also reads the momentum wheel speed's deceleration, and with
     ``sensor_suspect`` > 0 it does so already while J1 is above ``sensor_suspect`` x its
     threshold (from the evaluation start): a stuck sensor can hide a wheel running into lock
-    before the alarm (0 = only after the alarm; in (0, 1)).  ``fallback_low_speed_scale``
+    before the alarm (0 = only after the alarm; in (0, 1)).  ``sensor_suspect_low_speed``
+    (in (0, 1]; 0 = off): that fraction of J1's threshold falls with the estimated ground
+    speed like the degraded target, ``sensor_suspect`` above ``FALLBACK_SCHEDULE_SPEEDS[1]``,
+    this x ``sensor_suspect`` below ``FALLBACK_SCHEDULE_SPEEDS[0]``, linear between (the
+    momentum slip release's tolerance grows as 1/v, so at low speed the deceleration release
+    is the one that sees a wheel that a stuck sensor hides).
+    ``fallback_low_speed_scale``
     (in (0, ``fallback_target_scale``], needs ``sensor_fallback``; 0 = off): the degraded
     target falls with the estimated ground speed, ``fallback_target_scale`` x lambda* above
     ``FALLBACK_SCHEDULE_SPEEDS[1]``, this x lambda* below ``FALLBACK_SCHEDULE_SPEEDS[0]``,
@@ -150,6 +157,7 @@ class LoopConfig(NamedTuple):
     sensor_fallback: bool = False
     fallback_target_scale: float = 1.0
     sensor_suspect: float = 0.0
+    sensor_suspect_low_speed: float = 0.0
     fallback_low_speed_scale: float = 0.0
     fallback_force_margin: float = 0.0
     friction_bandwidth: float = FRICTION_BANDWIDTH
@@ -221,6 +229,10 @@ class LoopConfig(NamedTuple):
             raise ValueError("sensor_suspect widens the degraded mode's deceleration release: "
                              "it needs sensor_fallback = true, guard = true and "
                              "guard_deceleration > 0")
+        if not (math.isfinite(self.sensor_suspect_low_speed)
+                and 0.0 <= self.sensor_suspect_low_speed <= 1.0):
+            raise ValueError(f"sensor_suspect_low_speed must be in (0, 1] (0 = off), got "
+                             f"{self.sensor_suspect_low_speed!r}")
         if not (math.isfinite(self.fallback_force_margin) and self.fallback_force_margin >= 0):
             raise ValueError(f"fallback_force_margin must be a finite number >= 0, got "
                              f"{self.fallback_force_margin!r}")

@@ -61,12 +61,20 @@ def initial_loop_state(p: Params, gains: GainSet, model, capacity: int) -> LoopS
                      y0[1], slip_search_init(y0[2]))
 
 
+def curve_peaks(params: Params):
+    """``(nominal peak slip, true runway peak friction)``: what :func:`make_loop` reads off its
+    two curve grids."""
+    return nominal_peak_slip(params), runway_peak_friction(params)
+
+
 def make_loop(params: Params, gains: GainSet, scenario: Scenario, evaluation: Evaluation, dt,
-              config: LoopConfig) -> Loop:
-    """Everything a run holds fixed (the T-S model, the nominal peak slip, ...)."""
+              config: LoopConfig, peaks=None) -> Loop:
+    """Everything a run holds fixed (the T-S model, the nominal peak slip, ...); ``peaks``:
+    :func:`curve_peaks` of ``params`` when already known."""
     model = ts_model(params, config.factorization)
+    peaks = curve_peaks(params) if peaks is None else peaks
     return Loop(params, gains, model, scenario, evaluation, config, jnp.asarray(dt, float),
-                nominal_peak_slip(params), runway_peak_friction(params))
+                *peaks)
 
 
 def fault_spans(scenario: Scenario, horizon):
@@ -96,6 +104,41 @@ def window_block(n_steps: int, max_block: int = MAX_WINDOW_BLOCK) -> int:
     return max(d for d in range(1, min(n_steps, max_block) + 1) if n_steps % d == 0)
 
 
+def block_advance(body, loop: Loop, unroll: int = 1):
+    """``advance((state, acc), kb) -> ((state, acc), outputs)``: the steps ``kb`` (one block of
+    consecutive step indices) of :func:`scan_steps` with the ring window read once before the
+    block and written once after it."""
+    lag, _ = window_lag(loop.evaluation.window, loop.dt)
+
+    def inner(carry, xs):
+        (state, acc), (k, i, oldest, previous) = carry, xs
+        win = state.window._replace(oldest=oldest, previous=previous, index=i)
+        return body((state._replace(window=win), acc), k)
+
+    def advance(carry, kb):
+        state, acc = carry
+        buffer = state.window.buffer
+        slots = buffer.shape[1]
+        oldest = jnp.take(buffer, (kb - lag) % slots, axis=1)   # (2, block)
+        previous = jnp.take(buffer, kb % slots, axis=1)
+        # the block starts as the slots it overwrites, so a slot an inactive step does not
+        # write keeps its old sample, as in the per-step buffer
+        win = BlockWindow(previous, state.window.running, oldest[:, 0], previous[:, 0],
+                          jnp.asarray(0))
+        (state, acc), out = jax.lax.scan(inner, (state._replace(window=win), acc),
+                                         (kb, jnp.arange(kb.shape[0]), oldest.T, previous.T),
+                                         unroll=unroll)
+        buffer = buffer.at[:, kb % slots].set(state.window.block)
+        return (state._replace(window=WindowState(buffer, state.window.running)), acc), out
+
+    return advance
+
+
+def blocked(init, loop: Loop, block: int) -> bool:
+    """Whether :func:`scan_steps` advances the ring window in blocks of ``block`` steps."""
+    return block > 1 and isinstance(init[0].window, WindowState) and loop.config.window == "ring"
+
+
 def scan_steps(body, init, ks, loop: Loop, block: int, unroll: int = 1):
     """``lax.scan(body, init, ks)`` with the ring window advanced in blocks of ``block`` steps.
 
@@ -103,41 +146,17 @@ def scan_steps(body, init, ks, loop: Loop, block: int, unroll: int = 1):
     whole ``(2, capacity)`` window, twice per step; ``eabs bench`` measures it).  Here the
     outer scan reads, per block, the buffer samples its steps need (``k - n`` and the slot of
     ``k``), the inner scan runs ``body`` on a :class:`BlockWindow` (a ``(2, block)`` buffer),
-    and the block's samples are written back once.  Same values as the per-step scan, bit
-    for bit (``tests/test_closed_loop.py``).  ``body(carry, k)`` with ``carry = (LoopState,
-    accumulators)``; the stacked outputs are those of ``lax.scan`` over ``ks``.  ``unroll``
-    goes to the scan over steps.
+    and the block's samples are written back once (:func:`block_advance`).  Same values as the
+    per-step scan, bit for bit (``tests/test_closed_loop.py``).  ``body(carry, k)`` with
+    ``carry = (LoopState, accumulators)``; the stacked outputs are those of ``lax.scan`` over
+    ``ks``.  ``unroll`` goes to the scan over steps.
     """
     n_steps = ks.shape[0]
-    window = init[0].window
-    if block <= 1 or not isinstance(window, WindowState) or loop.config.window != "ring":
+    if not blocked(init, loop, block):
         return jax.lax.scan(body, init, ks, unroll=unroll)
     if n_steps % block:
         raise ValueError(f"{n_steps} steps are not a multiple of the block length {block}")
-    capacity = window.buffer.shape[1]
-    lag, _ = window_lag(loop.evaluation.window, loop.dt)
-    positions = jnp.arange(block)
-
-    def inner(carry, xs):
-        (state, acc), (k, i, oldest, previous) = carry, xs
-        win = state.window._replace(oldest=oldest, previous=previous, index=i)
-        return body((state._replace(window=win), acc), k)
-
-    def outer(carry, kb):
-        state, acc = carry
-        buffer = state.window.buffer
-        oldest = jnp.take(buffer, (kb - lag) % capacity, axis=1)   # (2, block)
-        previous = jnp.take(buffer, kb % capacity, axis=1)
-        # the block starts as the slots it overwrites, so a slot an inactive step does not
-        # write keeps its old sample, as in the per-step buffer
-        win = BlockWindow(previous, state.window.running, oldest[:, 0], previous[:, 0],
-                          jnp.asarray(0))
-        (state, acc), out = jax.lax.scan(inner, (state._replace(window=win), acc),
-                                         (kb, positions, oldest.T, previous.T), unroll=unroll)
-        buffer = buffer.at[:, kb % capacity].set(state.window.block)
-        return (state._replace(window=WindowState(buffer, state.window.running)), acc), out
-
-    carry, out = jax.lax.scan(outer, init, ks.reshape(-1, block))
+    carry, out = jax.lax.scan(block_advance(body, loop, unroll), init, ks.reshape(-1, block))
     out = jax.tree_util.tree_map(lambda a: a.reshape((n_steps,) + a.shape[2:]), out)
     return carry, out
 
@@ -151,6 +170,25 @@ def segment_length(n_steps: int, requested: int = 0) -> int:
         return requested
     return min((d for d in range(1, n_steps + 1) if n_steps % d == 0),
                key=lambda d: abs(d - n_steps ** 0.5))
+
+
+def prepare_run(params: Params, gains: GainSet, scenario: Scenario, key,
+                evaluation: Evaluation, dt, n_steps: int, config: LoopConfig, step=loop_step,
+                peaks=None):
+    """``(loop, spans, body, init)`` of one run: what it holds fixed (``peaks``: see
+    :func:`make_loop`), its fault spans, the scan body (:func:`make_body`) and the initial
+    ``(LoopState, accumulators)``."""
+    loop = make_loop(params, gains, scenario, evaluation, dt, config, peaks)
+    spans = fault_spans(scenario, n_steps * loop.dt)
+    body = make_body(loop, key, spans, step, record=config.record_every > 0)
+    init = (initial_loop_state(params, gains, loop.model, config.window_capacity),
+            accumulators_init())
+    return loop, spans, body, init
+
+
+def finish_run(acc, final: LoopState, params: Params, spans, loop: Loop) -> RunMetrics:
+    """The run's metrics from its accumulators and final state (braking still at the end?)."""
+    return finalize(acc, final.x[0] > params.v_L, spans, loop.dt)
 
 
 def run_loop(params: Params, gains: GainSet, scenario: Scenario, key, evaluation: Evaluation,
@@ -167,14 +205,11 @@ def run_loop(params: Params, gains: GainSet, scenario: Scenario, key, evaluation
     if config.precision == "float32":
         return _in_float32(run_loop, params, gains, scenario, key, evaluation, dt, n_steps,
                            config, step)
-    loop = make_loop(params, gains, scenario, evaluation, dt, config)
-    spans = fault_spans(scenario, n_steps * loop.dt)
-    body = make_body(loop, key, spans, step, record=config.record_every > 0)
+    loop, spans, body, init = prepare_run(params, gains, scenario, key, evaluation, dt,
+                                          n_steps, config, step)
     mode = config.checkpoint_mode
     if mode == "step":
         body = jax.checkpoint(body)
-    init = (initial_loop_state(params, gains, loop.model, config.window_capacity),
-            accumulators_init())
     ks = jnp.arange(n_steps)
     if mode == "segment":
         seg = segment_length(n_steps, config.checkpoint_segment)
@@ -191,7 +226,84 @@ def run_loop(params: Params, gains: GainSet, scenario: Scenario, key, evaluation
                                          config.unroll)
     if trace is not None:
         trace = jax.tree_util.tree_map(lambda a: a[::config.record_every], trace)
-    return SimResult(finalize(acc, final.x[0] > params.v_L, spans, loop.dt), trace, final)
+    return SimResult(finish_run(acc, final, params, spans, loop), trace, final)
+
+
+#: Longest segment of steps between two checks of :func:`run_batch` for stopped runs.
+MAX_SEGMENT = 500
+
+
+def segment_steps(n_steps: int) -> int:
+    """:func:`run_batch`'s segment: the largest multiple of :func:`window_block` ``(n_steps)``
+    up to :data:`MAX_SEGMENT` that divides ``n_steps`` (the blocks of the whole-horizon scan,
+    so the same program inside)."""
+    block = window_block(n_steps)
+    return block * window_block(n_steps // block, max(MAX_SEGMENT // block, 1))
+
+
+def stops_early(config: LoopConfig, n_steps: int) -> bool:
+    """Whether :func:`run_batch` can end a batch before the horizon: float64, no trace, no
+    checkpointing, and segments shorter than the horizon."""
+    return (config.precision == "float64" and config.record_every == 0
+            and config.checkpoint_mode == "none" and segment_steps(n_steps) < n_steps)
+
+
+def run_batch(make_run, runs, live, evaluation: Evaluation, dt, n_steps: int,
+              config: LoopConfig) -> RunMetrics:
+    """Metrics of a batch of runs, ending once no live run brakes any more.
+
+    ``make_run(run) -> (params, gains, scenario, key)`` builds one run from its row of
+    ``runs`` (a pytree with a leading batch axis; ``live``: a boolean per row, False for
+    padding).  Every run is :func:`run_loop`'s, scanned over segments of
+    :func:`segment_steps` steps; once every live run has reached ``v <= v_L`` the segments
+    left are skipped (``lax.cond``).  A stopped run's states and accumulators are held
+    by the step's own masking, so its metrics are those of the whole horizon, bit for bit
+    (``tests/test_batch.py``); rows without ``live`` hold nobody up, their metrics are those
+    of wherever the batch ended.  Each segment builds its runs again from ``runs`` inside its
+    ``vmap``, so what a run holds fixed and shares with the others stays unbatched, as in
+    ``vmap(run_loop)``.  Where the batch cannot end early (:func:`stops_early`),
+    ``vmap(run_loop)`` over the whole horizon.
+    """
+    def whole(run):
+        params, gains, scenario, key = make_run(run)
+        return run_loop(params, gains, scenario, key, evaluation, dt, n_steps, config).metrics
+
+    if not stops_early(config, n_steps):
+        return jax.vmap(whole)(runs)
+    seg = segment_steps(n_steps)
+
+    def prepared(run, peaks=None):
+        params, gains, scenario, key = make_run(run)
+        return params, prepare_run(params, gains, scenario, key, evaluation, dt, n_steps,
+                                   config, peaks=peaks)
+
+    def start(run):
+        params, (loop, _, _, init) = prepared(run)
+        return init, (loop.peak_slip, loop.peak_friction)
+
+    def advance(run, carry, peaks, k0):
+        params, (loop, _, body, _) = prepared(run, peaks)
+        carry, _ = scan_steps(body, carry, k0 + jnp.arange(seg), loop, window_block(n_steps),
+                              config.unroll)
+        return carry, carry[0].x[0] > params.v_L
+
+    def finish(run, carry, peaks):
+        params, (loop, spans, _, _) = prepared(run, peaks)
+        return finish_run(carry[1], carry[0], params, spans, loop)
+
+    init, peaks = jax.vmap(start)(runs)
+
+    def next_segment(state, k0):
+        carry, active = state
+        # a while_loop on the same condition ran the step at 0.6-0.75x this speed on XLA:CPU
+        # (a loop of unknown trip count), so a scan of known length skips the segments left
+        return jax.lax.cond(jnp.any(live & active),
+                            lambda c: jax.vmap(advance, (0, 0, 0, None))(runs, c, peaks, k0),
+                            lambda c: (c, active), carry), None
+
+    (carry, _), _ = jax.lax.scan(next_segment, (init, jnp.ones(live.shape, bool)),
+                                 jnp.arange(n_steps // seg) * seg)
+    return jax.vmap(finish)(runs, carry, peaks)
 
 
 def _cast(tree, dtype):

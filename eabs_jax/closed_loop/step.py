@@ -181,10 +181,25 @@ def degraded_target_scale(v_hat, cfg: LoopConfig):
     ``FALLBACK_SCHEDULE_SPEEDS[0]`` and below."""
     if not cfg.fallback_low_speed_scale:
         return cfg.fallback_target_scale
+    return low_speed_schedule(v_hat, cfg.fallback_target_scale, cfg.fallback_low_speed_scale)
+
+
+def low_speed_schedule(v_hat, value, low_speed_value):
+    """``value`` above ``FALLBACK_SCHEDULE_SPEEDS[1]``, falling linearly in the estimated
+    ground speed ``v_hat`` to ``low_speed_value`` at ``FALLBACK_SCHEDULE_SPEEDS[0]`` and
+    below."""
     low, high = FALLBACK_SCHEDULE_SPEEDS
     weight = jnp.clip((v_hat - low) / (high - low), 0.0, 1.0)
-    return cfg.fallback_low_speed_scale + weight * (cfg.fallback_target_scale
-                                                    - cfg.fallback_low_speed_scale)
+    return low_speed_value + weight * (value - low_speed_value)
+
+
+def suspect_fraction(v_hat, cfg: LoopConfig):
+    """The fraction of J1's threshold above which the sensor is suspect (before its alarm):
+    ``sensor_suspect``, or with ``sensor_suspect_low_speed`` set, that x
+    :func:`low_speed_schedule` from 1 to ``sensor_suspect_low_speed``."""
+    if not cfg.sensor_suspect_low_speed:
+        return cfg.sensor_suspect
+    return cfg.sensor_suspect * low_speed_schedule(v_hat, 1.0, cfg.sensor_suspect_low_speed)
 
 
 def force_overshoot(y_clamp, Pa_r, margin):
@@ -281,7 +296,7 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
             suspect = state.fallback > 0.0
             if cfg.sensor_suspect:
                 suspect = suspect | ((t >= loop.evaluation.start) & (
-                    state.J[0] > cfg.sensor_suspect * loop.evaluation.thresholds[0]))
+                    state.J[0] > suspect_fraction(v_hat, cfg) * loop.evaluation.thresholds[0]))
             triggered = triggered | (suspect & (momentum_deceleration > cfg.guard_deceleration))
     if cfg.guard and cfg.ftc and cfg.sensor_fallback and cfg.fallback_force_margin:
         # degraded mode: with the wheel-speed sensor set aside, a clamp force above the

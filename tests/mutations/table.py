@@ -316,4 +316,26 @@ MUTATIONS = [
                  "return y_clamp > 1e12 + 0.0 * Pa_r")],
          tests=["tests/test_robust_options.py::test_degraded_mode_keeps_the_blind_wheels_of_the_"
                 "full_stop_study_rolling"]),
+    dict(name="suspect fraction without its low-speed schedule",
+         defect="the sensor is suspect above sensor_suspect x J1's threshold at every speed, "
+                "whatever sensor_suspect_low_speed says",
+         edits=[("eabs_jax/closed_loop/step.py",
+                 "    if not cfg.sensor_suspect_low_speed:\n        return cfg.sensor_suspect",
+                 "    if True:\n        return cfg.sensor_suspect")],
+         tests=["tests/test_robust_options.py::test_low_speed_suspect_keeps_the_wheels_of_sensors_"
+                "stuck_before_their_alarm_rolling"]),
+    dict(name="lane rows back in the wrong order",
+         defect="the chunk's rows are returned in lane order, not in the order of its runs",
+         edits=[("eabs_jax/batch/runner.py",
+                 "rows[order] = np.arange(n)      # row of each run in lane order",
+                 "rows[:] = np.arange(n)")],
+         tests=["tests/test_batch.py::test_lanes_end_once_their_runs_stop_and_rows_keep_the_whole_"
+                "horizon"]),
+    dict(name="stopped lanes skip the live runs' segments",
+         defect="a lane's segments are skipped once any run in it has stopped, not every run",
+         edits=[("eabs_jax/closed_loop/simulate.py",
+                 "return jax.lax.cond(jnp.any(live & active),",
+                 "return jax.lax.cond(jnp.all(live & active),")],
+         tests=["tests/test_batch.py::test_lanes_end_once_their_runs_stop_and_rows_keep_the_whole_"
+                "horizon"]),
 ]
