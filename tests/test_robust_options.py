@@ -348,18 +348,19 @@ def test_low_speed_suspect_keeps_the_wheels_of_sensors_stuck_before_their_alarm_
     study = load_study(Path(__file__).resolve().parents[1] / "studies/bench/cpu_study.toml")
     assert study.loop.sensor_suspect_low_speed == ROBUST_LOOP["sensor_suspect_low_speed"]
     evaluation = default_evaluation(study.window, ROBUST_THRESHOLDS, ROBUST_EVAL_START)
+    low = ROBUST_LOOP["sensor_suspect_low_speed"]
     locked = {}
-    for run, t_final in ((16592, 7.0), (39870, 7.0)):
+    for run in (16592, 39870):
         sample = sample_run(study.space, base_key(study.seed), run)
         assert int(sample.runway) == 4 and int(sample.sensor.kind) == FAULT_KINDS["stuck"]
-        for low in (0.0, ROBUST_LOOP["sensor_suspect_low_speed"]):
+        for fraction in (0.0, low):
             result = simulate(run_params(study.base_params("dry"), sample), wide_gains,
                               run_scenario(sample, study.reference_bandwidth), sample.key,
-                              evaluation, dt=study.dt, t_final=t_final,
-                              config=study.loop._replace(sensor_suspect_low_speed=low))
-            locked[run, low] = bool(result.metrics.lockup)
-    assert locked == {(16592, 0.0): True, (16592, 0.3): False,
-                      (39870, 0.0): True, (39870, 0.3): False}
+                              evaluation, dt=study.dt, t_final=7.0,   # locks at 6.2-6.3 s
+                              config=study.loop._replace(sensor_suspect_low_speed=fraction))
+            locked[run, fraction] = bool(result.metrics.lockup)
+    assert locked == {(16592, 0.0): True, (16592, low): False,
+                      (39870, 0.0): True, (39870, low): False}
 
 
 def test_degraded_mode_keeps_the_blind_wheels_of_the_full_stop_study_rolling(wide_gains):

@@ -186,9 +186,9 @@ def prepare_run(params: Params, gains: GainSet, scenario: Scenario, key,
     return loop, spans, body, init
 
 
-def finish_run(acc, final: LoopState, params: Params, spans, loop: Loop) -> RunMetrics:
+def finish_run(acc, final: LoopState, spans, loop: Loop) -> RunMetrics:
     """The run's metrics from its accumulators and final state (braking still at the end?)."""
-    return finalize(acc, final.x[0] > params.v_L, spans, loop.dt)
+    return finalize(acc, final.x[0] > loop.params.v_L, spans, loop.dt)
 
 
 def run_loop(params: Params, gains: GainSet, scenario: Scenario, key, evaluation: Evaluation,
@@ -226,7 +226,7 @@ def run_loop(params: Params, gains: GainSet, scenario: Scenario, key, evaluation
                                          config.unroll)
     if trace is not None:
         trace = jax.tree_util.tree_map(lambda a: a[::config.record_every], trace)
-    return SimResult(finish_run(acc, final, params, spans, loop), trace, final)
+    return SimResult(finish_run(acc, final, spans, loop), trace, final)
 
 
 #: Longest segment of steps between two checks of :func:`run_batch` for stopped runs.
@@ -273,23 +273,21 @@ def run_batch(make_run, runs, live, evaluation: Evaluation, dt, n_steps: int,
     seg = segment_steps(n_steps)
 
     def prepared(run, peaks=None):
-        params, gains, scenario, key = make_run(run)
-        return params, prepare_run(params, gains, scenario, key, evaluation, dt, n_steps,
-                                   config, peaks=peaks)
+        return prepare_run(*make_run(run), evaluation, dt, n_steps, config, peaks=peaks)
 
     def start(run):
-        params, (loop, _, _, init) = prepared(run)
+        loop, _, _, init = prepared(run)
         return init, (loop.peak_slip, loop.peak_friction)
 
     def advance(run, carry, peaks, k0):
-        params, (loop, _, body, _) = prepared(run, peaks)
+        loop, _, body, _ = prepared(run, peaks)
         carry, _ = scan_steps(body, carry, k0 + jnp.arange(seg), loop, window_block(n_steps),
                               config.unroll)
-        return carry, carry[0].x[0] > params.v_L
+        return carry, carry[0].x[0] > loop.params.v_L
 
     def finish(run, carry, peaks):
-        params, (loop, spans, _, _) = prepared(run, peaks)
-        return finish_run(carry[1], carry[0], params, spans, loop)
+        loop, spans, _, _ = prepared(run, peaks)
+        return finish_run(carry[1], carry[0], spans, loop)
 
     init, peaks = jax.vmap(start)(runs)
 
