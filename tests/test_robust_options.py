@@ -271,7 +271,8 @@ def test_deceleration_guard_keeps_the_wheels_of_the_studys_lock_ups_rolling(wide
     (Burckhardt's surface, a stuck sensor and an actuator oscillation), where the stuck sensor
     hides the wheel and only the release on the momentum wheel speed's deceleration sees it.
     With the release (measured wheel speed, and the momentum one in the degraded mode) none
-    locks."""
+    locks.  (Both loops fly without the curve scale's elasticity gate, as they did then: the
+    gate alone keeps 9385 rolling too.)"""
     from pathlib import Path
 
     from eabs_jax.batch import base_key
@@ -291,7 +292,7 @@ def test_deceleration_guard_keeps_the_wheels_of_the_studys_lock_ups_rolling(wide
                                    config=study.loop._replace(
                                        guard_deceleration=decel,
                                        sensor_suspect=ROBUST_LOOP["sensor_suspect"] if decel
-                                       else 0.0))
+                                       else 0.0, learn_elasticity=0.0))
                    for decel in (0.0, ROBUST_LOOP["guard_deceleration"])}
         assert bool(results[0.0].metrics.lockup), run
         assert not bool(results[ROBUST_LOOP["guard_deceleration"]].metrics.lockup), run
@@ -363,6 +364,71 @@ def test_low_speed_suspect_keeps_the_wheels_of_sensors_stuck_before_their_alarm_
                       (39870, 0.0): True, (39870, low): False}
 
 
+@pytest.mark.parametrize("preset", ["dry", "wet", "snow"])
+def test_curve_is_flat_where_the_elasticity_of_the_reported_curve_is_small(preset):
+    """``curve_is_flat`` against a central finite difference of ``ln mu`` in ``ln lambda`` (an
+    independent oracle of the elasticity) on a slip grid from 0 to past the peak; slips at or
+    below zero (a sensor reading the wheel faster than the aircraft) are never flat."""
+    from eabs_jax.estimation import curve_is_flat
+    from eabs_jax.tyre import RUNWAY_PRESETS, magic_formula
+
+    curve = RUNWAY_PRESETS[preset]
+    slips = np.linspace(0.005, 0.6, 400)
+    h = 1e-6
+    elasticity = (np.log(np.asarray(magic_formula(slips * np.exp(h), curve)))
+                  - np.log(np.asarray(magic_formula(slips * np.exp(-h), curve)))) / (2 * h)
+    for bound in (0.3, 0.1):     # wet's curve falls past its peak steeper than 0.1
+        flat = np.asarray(curve_is_flat(jnp.asarray(slips), curve, bound))
+        clear = np.abs(np.abs(elasticity) - bound) > 1e-4
+        np.testing.assert_array_equal(flat[clear], (np.abs(elasticity) < bound)[clear])
+        assert flat.any() and (~flat).any()
+    assert not np.asarray(curve_is_flat(jnp.asarray([-0.2, -1e-3, 0.0]), curve, 0.3)).any()
+
+
+def test_elasticity_gate_keeps_a_faulty_sensors_slip_out_of_the_curve_scale(wide_gains):
+    """Two landings of the 20 s speed study (``studies/bench/cpu_study.toml``, seed 2, both on
+    Burckhardt's surface) that locked with the loop of 2026-12-24 before its elasticity gate:
+    74738 (the sensor stuck at 5.2 s, an actuator pulse from 5.45 to 7.88 s; the wheel locks at
+    8 m/s when the pulse ends) and 68800 (a sensor drift from 5.96 s with a 46 % loss of
+    actuator effectiveness; locks at 5.2 m/s in the degraded mode).  In both, before J1 rose
+    past its learning gate, the curve scale learnt the faulty sensor's too small slip, on the
+    steep part of the curve where the weakened brake held the wheel, as a runway 12-21 %
+    grippier, and the degraded mode's clamp-force target stayed that much too high.  With the
+    scale learning only where the reported curve's elasticity is below 0.3
+    (``learn_elasticity``) the scale stays within 2 % of its brake-application value and both
+    wheels keep rolling."""
+    from pathlib import Path
+
+    from eabs_jax.batch import base_key
+    from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
+    from eabs_jax.closed_loop import ROBUST_LOOP
+    from studies.landing import ROBUST_EVAL_START, ROBUST_THRESHOLDS
+    from studies.montecarlo.study import load_study
+
+    study = load_study(Path(__file__).resolve().parents[1] / "studies/bench/cpu_study.toml")
+    assert study.loop.learn_elasticity == ROBUST_LOOP["learn_elasticity"]
+    evaluation = default_evaluation(study.window, ROBUST_THRESHOLDS, ROBUST_EVAL_START)
+    locked, scale_rise = {}, {}
+    for run, horizon in ((74738, 8.5), (68800, 13.0)):     # lock at 7.96 s and 12.36 s
+        sample = sample_run(study.space, base_key(study.seed), run)
+        assert int(sample.runway) == 4
+        for bound in (0.0, ROBUST_LOOP["learn_elasticity"]):
+            result = simulate(run_params(study.base_params("dry"), sample), wide_gains,
+                              run_scenario(sample, study.reference_bandwidth), sample.key,
+                              evaluation, dt=study.dt, t_final=horizon,
+                              config=study.loop._replace(learn_elasticity=bound,
+                                                         record_every=100))
+            assert bool(result.metrics.sensor_alarm)
+            locked[run, bound] = bool(result.metrics.lockup)
+            t, scale = np.asarray(result.trace.t), np.asarray(result.trace.friction_scale)
+            scale_rise[run, bound] = scale.max() / scale[(t > 1.5) & (t < 2.0)].mean() - 1.0
+    bound = ROBUST_LOOP["learn_elasticity"]
+    assert locked == {(74738, 0.0): True, (74738, bound): False,
+                      (68800, 0.0): True, (68800, bound): False}
+    assert min(scale_rise[run, 0.0] for run in (74738, 68800)) > 0.1
+    assert max(scale_rise[run, bound] for run in (74738, 68800)) < 0.02
+
+
 def test_degraded_mode_keeps_the_blind_wheels_of_the_full_stop_study_rolling(wide_gains):
     """Two landings of the 20 s speed study (``studies/bench/cpu_study.toml``, seed 2) that
     locked in the degraded mode with the degraded target 0.8 x lambda*, the wheel-speed sensor
@@ -371,7 +437,8 @@ def test_degraded_mode_keeps_the_blind_wheels_of_the_full_stop_study_rolling(wid
     at 5.5 m/s).  The release on the measured clamp force above its reference
     (``fallback_force_margin = 0.05``) keeps the first rolling, not the second; the robust
     loop's degraded target, 0.8 x lambda* above 20 m/s falling to 0.6 x lambda* at 10 m/s
-    (``fallback_low_speed_scale``), keeps both rolling."""
+    (``fallback_low_speed_scale``), keeps both rolling.  (The two 0.8 designs fly as they did
+    then, the curve scale learnt at every slip: with the elasticity gate 3452 rolls at 0.8.)"""
     from pathlib import Path
 
     from eabs_jax.batch import base_key
@@ -383,7 +450,8 @@ def test_degraded_mode_keeps_the_blind_wheels_of_the_full_stop_study_rolling(wid
 
     study = load_study(Path(__file__).resolve().parents[1] / "studies/bench/cpu_study.toml")
     evaluation = default_evaluation(study.window, ROBUST_THRESHOLDS, ROBUST_EVAL_START)
-    constant = dict(fallback_low_speed_scale=0.0)       # the same target at every speed
+    constant = dict(fallback_low_speed_scale=0.0,       # the same target at every speed,
+                    learn_elasticity=0.0)               # and the scale learnt at every slip
     designs = {"target 0.8": dict(fallback_target_scale=0.8, **constant),
                "target 0.8, force release": dict(fallback_target_scale=0.8,
                                                  fallback_force_margin=0.05, **constant),

@@ -34,7 +34,7 @@ ROBUST_LOOP = dict(scheme="momentum", friction="estimated", scale_rate=10.0, gua
                    scale_friction="ground_speed", scale_bandwidth=4.5,
                    sensor_fallback=True, fallback_target_scale=0.8,
                    fallback_low_speed_scale=0.6, sensor_suspect=0.5,
-                   sensor_suspect_low_speed=0.3,
+                   sensor_suspect_low_speed=0.3, learn_elasticity=0.3,
                    slip_search=True, slip_search_dither=0.1)
 
 
@@ -58,7 +58,13 @@ class LoopConfig(NamedTuple):
     (1/s): how fast the reported curve's scale follows it, from the ``scale_slip`` slip
     (``"measured"``, Observer 2's ``"observer"``, or ``"touchdown"``: measured before the
     evaluation start, Observer 2's after it at ``scale_tracking`` x the rate), while J1 stays
-    below ``learn_gate`` times its threshold.  ``target_scale`` multiplies lambda* (below 1: a
+    below ``learn_gate`` times its threshold.  ``learn_elasticity`` (> 0; 0 = off): after the
+    evaluation start, while the motor current saturates (the brake, not the controller, then
+    sets the slip), the scale learns only where the reported curve's elasticity
+    ``|d ln mu / d ln lambda|`` at the measured slip is below that bound
+    (:func:`eabs_jax.estimation.curve_is_flat`: on the steep part of the curve, where a weakened
+    brake holds the wheel, a wheel-speed error of a few rad/s that J1 does not yet see is learnt
+    as a different runway).  ``target_scale`` multiplies lambda* (below 1: a
     target that stays below the peak of curves steeper than the reported one).
 
     Options that use the momentum wheel speed of :mod:`eabs_jax.estimation.momentum` (the
@@ -160,6 +166,7 @@ class LoopConfig(NamedTuple):
     sensor_suspect_low_speed: float = 0.0
     fallback_low_speed_scale: float = 0.0
     fallback_force_margin: float = 0.0
+    learn_elasticity: float = 0.0
     friction_bandwidth: float = FRICTION_BANDWIDTH
     scale_rate: float = SCALE_RATE
     scale_slip: str = "measured"
@@ -239,6 +246,12 @@ class LoopConfig(NamedTuple):
         if self.fallback_force_margin and not (self.sensor_fallback and self.guard):
             raise ValueError("fallback_force_margin releases the brake in the degraded mode: it "
                              "needs sensor_fallback = true and guard = true")
+        if not (math.isfinite(self.learn_elasticity) and self.learn_elasticity >= 0.0):
+            raise ValueError(f"learn_elasticity must be a finite number > 0 (0 = off), got "
+                             f"{self.learn_elasticity!r}")
+        if self.learn_elasticity and self.friction != "estimated":
+            raise ValueError('learn_elasticity gates the curve scale\'s learning: it needs '
+                             'friction = "estimated"')
         if not (math.isfinite(self.fallback_low_speed_scale)
                 and 0.0 <= self.fallback_low_speed_scale <= self.fallback_target_scale):
             raise ValueError(f"fallback_low_speed_scale must be in (0, fallback_target_scale "

@@ -24,7 +24,8 @@ from eabs_jax.control import (ReferenceFilter, clamp_force_target, control_law,
                               reference_filter_rhs, reference_state, target_slip)
 from eabs_jax.estimation import (FrictionEstimate, MomentumEstimate, SlipSearch, brake_friction,
                                  friction_estimate_rhs, friction_value, momentum_rhs,
-                                 curve_elasticity, momentum_wheel_speed, scale_learning_rate,
+                                 curve_elasticity, curve_is_flat, momentum_wheel_speed,
+                                 scale_learning_rate,
                                  searched_slip, slip_search_update)
 from eabs_jax.evaluation import Evaluation, WindowState, residual_energy, window_update
 from eabs_jax.faults import fault_signal, latch
@@ -330,8 +331,16 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
     touchdown = t < ev.start
     trusted = (touchdown if cfg.scale_slip == "touchdown"
                else jnp.asarray(cfg.scale_slip == "measured"))
+    informative = True
+    if cfg.learn_elasticity:
+        # while the current saturates, the brake and not the controller sets the slip, which
+        # may then lie on the steep part of the curve: the scale learns there only where the
+        # reported curve is flat
+        lo, hi = model.box.lower[0], model.box.upper[0]
+        informative = (jnp.abs(u) < p.i_max) | curve_is_flat(
+            wheel_slip(jnp.clip(y[0], lo, hi), y[1], p.R), p.nominal, cfg.learn_elasticity)
     rate = scale_learning_rate(t, state.J[0], ev.thresholds[0], ev.start, cfg.scale_rate,
-                               cfg.scale_tracking, cfg.learn_gate)
+                               cfg.scale_tracking, cfg.learn_gate, informative)
 
     def rhs(tt, s):
         xs, z1, z2, fa_hat, ref, fr, mom = s

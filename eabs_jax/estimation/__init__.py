@@ -2,7 +2,8 @@
 from eabs_jax.estimation.friction import (FRICTION_BANDWIDTH, SCALE_RATE, FrictionEstimate,
                                           brake_friction, friction_estimate_init,
                                           friction_estimate_rhs, friction_value,
-                                          scale_learning_rate, torque_friction)
+                                          scale_learning_rate, torque_friction,
+                                          curve_is_flat)
 from eabs_jax.estimation.momentum import (TRUST_GAIN, MomentumEstimate, momentum_init,
                                           momentum_ratio, momentum_rhs, momentum_wheel_speed)
 from eabs_jax.estimation.slip_search import (SlipSearch, curve_elasticity, elasticity_estimate,
@@ -11,7 +12,7 @@ from eabs_jax.estimation.slip_search import (SlipSearch, curve_elasticity, elast
 
 __all__ = ["FRICTION_BANDWIDTH", "FrictionEstimate", "SCALE_RATE", "brake_friction",
            "friction_value", "friction_estimate_init",
-           "friction_estimate_rhs", "scale_learning_rate", "TRUST_GAIN", "MomentumEstimate",
+           "friction_estimate_rhs", "scale_learning_rate", "curve_is_flat", "TRUST_GAIN", "MomentumEstimate",
            "momentum_init", "momentum_ratio", "momentum_rhs", "momentum_wheel_speed",
            "torque_friction", "SlipSearch", "curve_elasticity", "elasticity_estimate",
            "searched_slip", "slip_search_init", "slip_search_update", "wheel_torque_friction"]

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from eabs_jax.params import Params
@@ -133,11 +134,25 @@ def friction_estimate_rhs(state: FrictionEstimate, y_v, slip, p: Params,
     return FrictionEstimate(dv, dmu, state.dmu_ref, ddmu_ref, dscale, dv_g, dmu_g)
 
 
-def scale_learning_rate(t, J1, J1_threshold, start, scale_rate, tracking, gate):
+def scale_learning_rate(t, J1, J1_threshold, start, scale_rate, tracking, gate,
+                        informative=True):
     """Rate (1/s) at which the curve scale learns at time ``t``: ``scale_rate`` before the
     evaluation ``start`` (the brake-application phase), ``tracking x scale_rate`` after it,
     and 0 while ``J1`` exceeds ``gate x J1_threshold`` (a wheel-speed sensor fault must not
-    be learnt as runway)."""
+    be learnt as runway) or, after the start, while the operating point is not
+    ``informative`` (the closed loop's rule: :func:`curve_is_flat`)."""
     early = t < start
-    learning = early | (J1 < gate * J1_threshold)
+    learning = early | ((J1 < gate * J1_threshold) & informative)
     return scale_rate * learning * jnp.where(early, 1.0, tracking)
+
+
+def curve_is_flat(slip, curve, elasticity_bound):
+    """``|d ln mu / d ln lambda| < elasticity_bound`` of the reported ``curve`` at ``slip``
+    (taken >= 1e-3).  The learnt scale is ``mu_hat / mu_ref(lambda)``: a relative slip error
+    ``d lambda / lambda`` (a wheel-speed error of ``v d lambda / R`` rad/s) moves it by the
+    elasticity times that, so where the curve is steep (the brake applied lightly, released,
+    or a sensor reading the wheel too fast) a small sensor fault is learnt as runway; near the
+    peak it is not."""
+    slip = jnp.maximum(slip, 1e-3)
+    mu, slope = jax.jvp(lambda s: magic_formula(s, curve), (slip,), (jnp.ones_like(slip),))
+    return jnp.abs(slope * slip / mu) < elasticity_bound

@@ -47,7 +47,8 @@ LOOP_KEYS = ("factorization", "scheme", "ftc", "load_transfer", "reference", "wi
              "scale_bandwidth",
              "learn_gate", "target_scale", "scale_tracking", "fallback_target_scale",
              "sensor_suspect", "sensor_suspect_low_speed", "fallback_low_speed_scale",
-             "fallback_force_margin", "controller", "plant_substeps",
+             "fallback_force_margin", "learn_elasticity",
+             "controller", "plant_substeps",
              "precision")
 SAMPLE_KEYS = ("mass", "v0", "target", "noise_scale", "disturbance_scale")
 CHANNEL_KEYS = ("kind", "onset", "duration", "magnitude", "frequency", "edge")
@@ -235,7 +236,7 @@ def _loop(table, window, dt, design: LoopDesign) -> LoopConfig:
     for key in ("scale_tracking", "wheel_speed_bound", "guard_hold", "scale_bandwidth",
                 "guard_deceleration", "guard_release_force", "slip_search_dither",
                 "sensor_suspect", "sensor_suspect_low_speed", "fallback_low_speed_scale",
-                "fallback_force_margin"):
+                "fallback_force_margin", "learn_elasticity"):
         value = table.get(key, 0.0)
         if (isinstance(value, bool) or not isinstance(value, (int, float))
                 or not math.isfinite(value) or value < 0):

@@ -338,4 +338,19 @@ MUTATIONS = [
                  "return jax.lax.cond(jnp.all(live & active),")],
          tests=["tests/test_batch.py::test_lanes_end_once_their_runs_stop_and_rows_keep_the_whole_"
                 "horizon"]),
+    dict(name="elasticity gate ignored",
+         defect="the curve scale learns at every slip after the evaluation start, whatever "
+                "learn_elasticity says",
+         edits=[("eabs_jax/estimation/friction.py",
+                 "learning = early | ((J1 < gate * J1_threshold) & informative)",
+                 "learning = early | (J1 < gate * J1_threshold)")],
+         tests=["tests/test_robust_options.py::test_elasticity_gate_keeps_a_faulty_sensors_slip_"
+                "out_of_the_curve_scale"]),
+    dict(name="elasticity gate on the signed elasticity",
+         defect="past the peak (negative elasticity) the curve counts as flat however steep",
+         edits=[("eabs_jax/estimation/friction.py",
+                 "return jnp.abs(slope * slip / mu) < elasticity_bound",
+                 "return slope * slip / mu < elasticity_bound")],
+         tests=["tests/test_robust_options.py::test_curve_is_flat_where_the_elasticity_of_the_"
+                "reported_curve_is_small"]),
 ]

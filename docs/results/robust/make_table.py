@@ -74,10 +74,14 @@ def _runs(out: Path):
 
 def paired_ftc(ftc: Path, no_ftc: Path) -> str:
     """FTC against no FTC on the same samples (faulty runs): lock-ups that only the FTC loop
-    has, and the anti-skid efficiency difference (the friction used over the braking phase; the
-    8 s horizon ends before most landings stop, so it stands in for the stopping distance)."""
+    has, and the anti-skid efficiency difference (the friction used over the braking phase; it
+    stands in for the stopping distance where the horizon ends before the landings stop), and
+    where both loops stop within the horizon, their stopping distances.  The FTC folder may
+    hold more runs than the no-FTC one: the comparison is on the no-FTC folder's runs."""
     a, b = _runs(ftc), _runs(no_ftc)
-    assert a.index.equals(b.index) and np.allclose(a.mass, b.mass), "not the same samples"
+    assert b.index.isin(a.index).all(), "not the same samples"
+    a = a.loc[b.index]
+    assert np.allclose(a.mass, b.mass), "not the same samples"
     faulty = (a.sensor_kind != "none") | (a.actuator_kind != "none")
     lock_a, lock_b = a.lockup.astype(bool), b.lockup.astype(bool)
     worse = (a.anti_skid_efficiency < b.anti_skid_efficiency - 0.01)[faulty]
@@ -89,7 +93,22 @@ def paired_ftc(ftc: Path, no_ftc: Path) -> str:
         f"{_fraction(worse)}; median efficiency difference FTC - no FTC on faulty runs "
         f"{np.median((a.anti_skid_efficiency - b.anti_skid_efficiency)[faulty]):+.4f}; "
         f"isolation accuracy FTC {a.isolation_correct.mean():.4f}, no FTC "
-        f"{b.isolation_correct.mean():.4f}"])
+        f"{b.isolation_correct.mean():.4f}"] + _paired_distances(a, b, faulty))
+
+
+def _paired_distances(a, b, faulty) -> list[str]:
+    """Stopping distances of the faulty runs that both loops stop within the horizon."""
+    both = faulty & a.stopping_distance.notna() & b.stopping_distance.notna()
+    if not both.any():
+        return []
+    ratio = (a.stopping_distance / b.stopping_distance)[both]
+    only = [int((faulty & a.stopping_distance.notna() & b.stopping_distance.isna()).sum()),
+            int((faulty & a.stopping_distance.isna() & b.stopping_distance.notna()).sum())]
+    return ["", f"stopping distance, faulty runs that both loops stop within the horizon "
+            f"({int(both.sum())}; FTC only stops {only[0]}, no FTC only {only[1]}): FTC more "
+            f"than 1 % longer in {_fraction(ratio > 1.01)}; FTC / no FTC median "
+            f"{np.median(ratio):.4f}, 95th percentile {np.quantile(ratio, 0.95):.4f}, 99th "
+            f"{np.quantile(ratio, 0.99):.4f}"]
 
 
 if __name__ == "__main__":
