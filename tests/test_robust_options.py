@@ -409,7 +409,8 @@ def test_elasticity_gate_keeps_a_faulty_sensors_slip_out_of_the_curve_scale(wide
     assert study.loop.learn_elasticity == ROBUST_LOOP["learn_elasticity"]
     evaluation = default_evaluation(study.window, ROBUST_THRESHOLDS, ROBUST_EVAL_START)
     locked, scale_rise = {}, {}
-    for run, horizon in ((74738, 8.5), (68800, 13.0)):     # lock at 7.96 s and 12.36 s
+    for run in (74738, 68800):                 # lock at 7.96 s and 12.36 s: one horizon, so
+        horizon = 13.0                        # both landings share each loop's compilation
         sample = sample_run(study.space, base_key(study.seed), run)
         assert int(sample.runway) == 4
         for bound in (0.0, ROBUST_LOOP["learn_elasticity"]):
