@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from eabs_jax.closed_loop import LoopConfig
-from eabs_jax.estimation import elasticity_estimate, slip_search_init, slip_search_update
-from eabs_jax.estimation.slip_search import DITHER_FREQUENCY, curve_elasticity, searched_slip
+from eabs_jax.estimation import (curve_elasticity, elasticity_estimate, slip_search_init,
+                                 slip_search_update)
+from eabs_jax.estimation.slip_search import DITHER_FREQUENCY, searched_slip
 from eabs_jax.params import make_params
 from eabs_jax.plant import gear_loads
 from eabs_jax.tyre import RUNWAY_PRESETS, magic_formula, peak_slip

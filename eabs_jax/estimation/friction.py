@@ -146,6 +146,13 @@ def scale_learning_rate(t, J1, J1_threshold, start, scale_rate, tracking, gate,
     return scale_rate * learning * jnp.where(early, 1.0, tracking)
 
 
+def curve_elasticity(slip, curve):
+    """``d ln mu / d ln lambda`` of the magic-formula ``curve`` at ``slip`` (the peak-slip
+    search's ``e_0`` at the reported target, :func:`curve_is_flat`)."""
+    mu, slope = jax.jvp(lambda s: magic_formula(s, curve), (slip,), (jnp.ones_like(slip),))
+    return slope * slip / mu
+
+
 def curve_is_flat(slip, curve, elasticity_bound):
     """``|d ln mu / d ln lambda| < elasticity_bound`` of the reported ``curve`` at ``slip``
     (taken >= 1e-3).  The learnt scale is ``mu_hat / mu_ref(lambda)``: a relative slip error
@@ -153,6 +160,4 @@ def curve_is_flat(slip, curve, elasticity_bound):
     elasticity times that, so where the curve is steep (the brake applied lightly, released,
     or a sensor reading the wheel too fast) a small sensor fault is learnt as runway; near the
     peak it is not."""
-    slip = jnp.maximum(slip, 1e-3)
-    mu, slope = jax.jvp(lambda s: magic_formula(s, curve), (slip,), (jnp.ones_like(slip),))
-    return jnp.abs(slope * slip / mu) < elasticity_bound
+    return jnp.abs(curve_elasticity(jnp.maximum(slip, 1e-3), curve)) < elasticity_bound

@@ -10,10 +10,10 @@ friction than the runway offers) or too close to it.  A magic-formula curve
 a function of ``B lambda`` alone: the slip at which ``e`` equals a given ``e_0`` is the same
 fraction of the peak slip whatever ``B`` and ``D`` are (``e`` falls from 1 at zero slip to 0
 at the peak).  With ``e_0`` the reported curve's own elasticity at the reported target
-``lambda*_0`` (:func:`curve_elasticity`; at ``0.8 x`` the peak slip 0.048 on dry, 0.124 on
-wet, 0.061 on snow and ice), the search keeps the design's fraction of the peak on a runway
-whose curve has another ``B``: it estimates ``e`` where the wheel runs and moves ``lambda*``
-until the estimate reaches ``e_0``.
+``lambda*_0`` (:func:`eabs_jax.estimation.friction.curve_elasticity`; at ``0.8 x`` the peak
+slip 0.048 on dry, 0.124 on wet, 0.061 on snow and ice), the search keeps the design's
+fraction of the peak on a runway whose curve has another ``B``: it estimates ``e`` where the
+wheel runs and moves ``lambda*`` until the estimate reaches ``e_0``.
 
 **Friction from the wheel-torque balance**, eq. (3) solved for the tyre force::
 
@@ -54,13 +54,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 
 from eabs_jax.estimation.friction import torque_friction
 from eabs_jax.params import Params
 from eabs_jax.plant import clamp_force
-from eabs_jax.tyre import magic_formula
 
 #: Natural frequency (rad/s) of the slow means mu_bar, lambda_bar.
 MEAN_BANDWIDTH = 4.0
@@ -108,13 +106,6 @@ def wheel_torque_friction(Pa_lowpass, w_lowpass, dw_lowpass, v_f, p: Params):
     speed, ``n1 (k_b Pa + J_w dw/dt + B_w w) / (R n1 N1)``."""
     torque = p.k_b * clamp_force(Pa_lowpass) + p.J_w * dw_lowpass + p.B_w * w_lowpass
     return torque_friction(torque, v_f, p)
-
-
-def curve_elasticity(slip, curve):
-    """``d ln mu / d ln lambda`` of the magic-formula ``curve`` at ``slip`` (the search's
-    ``e_0`` at the reported target)."""
-    mu, slope = jax.jvp(lambda s: magic_formula(s, curve), (slip,), (jnp.ones_like(slip),))
-    return slope * slip / mu
 
 
 def elasticity_estimate(state: SlipSearch):

@@ -349,8 +349,9 @@ MUTATIONS = [
     dict(name="elasticity gate on the signed elasticity",
          defect="past the peak (negative elasticity) the curve counts as flat however steep",
          edits=[("eabs_jax/estimation/friction.py",
-                 "return jnp.abs(slope * slip / mu) < elasticity_bound",
-                 "return slope * slip / mu < elasticity_bound")],
+                 "return jnp.abs(curve_elasticity(jnp.maximum(slip, 1e-3), curve)) < "
+                 "elasticity_bound",
+                 "return curve_elasticity(jnp.maximum(slip, 1e-3), curve) < elasticity_bound")],
          tests=["tests/test_robust_options.py::test_curve_is_flat_where_the_elasticity_of_the_"
                 "reported_curve_is_small"]),
 ]
