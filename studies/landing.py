@@ -127,7 +127,7 @@ _ROBUST = LOOP_DESIGNS["robust"]
 #: [J1_th, J2_th] of the committed robustness study's robust design
 #: (docs/results/robust/robust.summary.json): thresholds from fault-free behaviour on the whole
 #: uncertain runway distribution, the default of ``--loop robust``.
-ROBUST_THRESHOLDS = (2.678, 0.0511)
+ROBUST_THRESHOLDS = (2.808, 0.0532)
 #: Friction premise box of the robust design, ``mu_m in [mu_L, ROBUST_MU_U]``.
 ROBUST_MU_U = _ROBUST.mu_U
 #: Mass box (kg) of the robust design: one gain set and one Lyapunov matrix per LMI certified

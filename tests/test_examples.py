@@ -28,7 +28,7 @@ SMALL = {
     # falsification is exercised by tests/test_verify.py; here its budget is set to nothing
     "requirements.toml": [(r'(?m)^falsify = \["R4", "R5"\]', "falsify = []"),
                           (r"(?m)^counterexamples = 2", "counterexamples = 1")],
-    "robust.toml": [(r"(?m)^calibration_runs = 400", "calibration_runs = 2"),
+    "robust.toml": [(r"(?m)^calibration_runs = 4096", "calibration_runs = 2"),
                     (r"(?m)^lane_width = 16", "lane_width = 2")],
     "robust_paper.toml": [(r"(?m)^calibration_runs = 100", "calibration_runs = 2"),
                           (r"(?m)^lane_width = 16", "lane_width = 2")],

@@ -17,6 +17,13 @@ from eabs_jax.tyre import friction_coefficient
 
 PARAMS = make_params()
 EVAL = default_evaluation(thresholds=(np.inf, np.inf))
+#: [J1_th, J2_th] the replayed study landings below were found with: the robustness study's
+#: thresholds from 400 calibration landings (before 4,096, ``studies.landing.ROBUST_THRESHOLDS``),
+#: so each replay flies the alarms and suspect levels of the run in which it locked.
+FOUND_WITH_THRESHOLDS = (2.678, 0.0511)
+#: s, the horizon of the replayed 20 s landings (each locks by 12.4 s without its remedy): one
+#: horizon and one trace stride, so that the replays of the robust loop share one compilation.
+REPLAY_HORIZON = 13.0
 
 
 def _run(params, **options):
@@ -278,11 +285,11 @@ def test_deceleration_guard_keeps_the_wheels_of_the_studys_lock_ups_rolling(wide
     from eabs_jax.batch import base_key
     from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
     from eabs_jax.closed_loop import ROBUST_LOOP
-    from studies.landing import ROBUST_EVAL_START, ROBUST_THRESHOLDS
+    from studies.landing import ROBUST_EVAL_START
     from studies.montecarlo.study import load_study
 
     study = load_study(Path(__file__).resolve().parents[1] / "studies/examples/robust.toml")
-    evaluation = default_evaluation(study.window, ROBUST_THRESHOLDS, ROBUST_EVAL_START)
+    evaluation = default_evaluation(study.window, FOUND_WITH_THRESHOLDS, ROBUST_EVAL_START)
     for run in (9385, 8344, 9903):
         sample = sample_run(study.space, base_key(study.seed), run)
         assert int(sample.reported) == 0                  # reported dry: the wide_gains preset
@@ -343,12 +350,12 @@ def test_low_speed_suspect_keeps_the_wheels_of_sensors_stuck_before_their_alarm_
     from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
     from eabs_jax.closed_loop import ROBUST_LOOP
     from eabs_jax.faults import FAULT_KINDS
-    from studies.landing import ROBUST_EVAL_START, ROBUST_THRESHOLDS
+    from studies.landing import ROBUST_EVAL_START
     from studies.montecarlo.study import load_study
 
     study = load_study(Path(__file__).resolve().parents[1] / "studies/bench/cpu_study.toml")
     assert study.loop.sensor_suspect_low_speed == ROBUST_LOOP["sensor_suspect_low_speed"]
-    evaluation = default_evaluation(study.window, ROBUST_THRESHOLDS, ROBUST_EVAL_START)
+    evaluation = default_evaluation(study.window, FOUND_WITH_THRESHOLDS, ROBUST_EVAL_START)
     low = ROBUST_LOOP["sensor_suspect_low_speed"]
     locked = {}
     for run in (16592, 39870):
@@ -357,8 +364,9 @@ def test_low_speed_suspect_keeps_the_wheels_of_sensors_stuck_before_their_alarm_
         for fraction in (0.0, low):
             result = simulate(run_params(study.base_params("dry"), sample), wide_gains,
                               run_scenario(sample, study.reference_bandwidth), sample.key,
-                              evaluation, dt=study.dt, t_final=7.0,   # locks at 6.2-6.3 s
-                              config=study.loop._replace(sensor_suspect_low_speed=fraction))
+                              evaluation, dt=study.dt, t_final=REPLAY_HORIZON,
+                              config=study.loop._replace(sensor_suspect_low_speed=fraction,
+                                                         record_every=100))
             locked[run, fraction] = bool(result.metrics.lockup)
     assert locked == {(16592, 0.0): True, (16592, low): False,
                       (39870, 0.0): True, (39870, low): False}
@@ -402,21 +410,20 @@ def test_elasticity_gate_keeps_a_faulty_sensors_slip_out_of_the_curve_scale(wide
     from eabs_jax.batch import base_key
     from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
     from eabs_jax.closed_loop import ROBUST_LOOP
-    from studies.landing import ROBUST_EVAL_START, ROBUST_THRESHOLDS
+    from studies.landing import ROBUST_EVAL_START
     from studies.montecarlo.study import load_study
 
     study = load_study(Path(__file__).resolve().parents[1] / "studies/bench/cpu_study.toml")
     assert study.loop.learn_elasticity == ROBUST_LOOP["learn_elasticity"]
-    evaluation = default_evaluation(study.window, ROBUST_THRESHOLDS, ROBUST_EVAL_START)
+    evaluation = default_evaluation(study.window, FOUND_WITH_THRESHOLDS, ROBUST_EVAL_START)
     locked, scale_rise = {}, {}
-    for run in (74738, 68800):                 # lock at 7.96 s and 12.36 s: one horizon, so
-        horizon = 13.0                        # both landings share each loop's compilation
+    for run in (74738, 68800):                 # lock at 7.96 s and 12.36 s
         sample = sample_run(study.space, base_key(study.seed), run)
         assert int(sample.runway) == 4
         for bound in (0.0, ROBUST_LOOP["learn_elasticity"]):
             result = simulate(run_params(study.base_params("dry"), sample), wide_gains,
                               run_scenario(sample, study.reference_bandwidth), sample.key,
-                              evaluation, dt=study.dt, t_final=horizon,
+                              evaluation, dt=study.dt, t_final=REPLAY_HORIZON,
                               config=study.loop._replace(learn_elasticity=bound,
                                                          record_every=100))
             assert bool(result.metrics.sensor_alarm)
@@ -446,11 +453,11 @@ def test_degraded_mode_keeps_the_blind_wheels_of_the_full_stop_study_rolling(wid
     from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
     from eabs_jax.closed_loop import ROBUST_LOOP
     from eabs_jax.faults import FAULT_KINDS
-    from studies.landing import ROBUST_EVAL_START, ROBUST_THRESHOLDS
+    from studies.landing import ROBUST_EVAL_START
     from studies.montecarlo.study import load_study
 
     study = load_study(Path(__file__).resolve().parents[1] / "studies/bench/cpu_study.toml")
-    evaluation = default_evaluation(study.window, ROBUST_THRESHOLDS, ROBUST_EVAL_START)
+    evaluation = default_evaluation(study.window, FOUND_WITH_THRESHOLDS, ROBUST_EVAL_START)
     constant = dict(fallback_low_speed_scale=0.0,       # the same target at every speed,
                     learn_elasticity=0.0)               # and the scale learnt at every slip
     designs = {"target 0.8": dict(fallback_target_scale=0.8, **constant),
@@ -465,8 +472,8 @@ def test_degraded_mode_keeps_the_blind_wheels_of_the_full_stop_study_rolling(wid
         for name, options in designs.items():
             result = simulate(run_params(study.base_params("dry"), sample), wide_gains,
                               run_scenario(sample, study.reference_bandwidth), sample.key,
-                              evaluation, dt=study.dt, t_final=11.0,
-                              config=study.loop._replace(**options))
+                              evaluation, dt=study.dt, t_final=REPLAY_HORIZON,
+                              config=study.loop._replace(record_every=100, **options))
             assert bool(result.metrics.sensor_alarm), (run, name)
             locked[run, name] = bool(result.metrics.lockup)
     assert locked == {(7560, "target 0.8"): True, (7560, "target 0.8, force release"): False,
