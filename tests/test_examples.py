@@ -40,7 +40,7 @@ SMALL = {
     "tune_robust.toml": [(r"(?m)^n_train = 128", "n_train = 2"),
                          (r"(?m)^n_test = 2000", "n_test = 2"),
                          (r"(?m)^iterations = 20", "iterations = 2"),
-                         (r"(?m)^runs = 400", "runs = 4")],
+                         (r"(?m)^runs = 4096", "runs = 4")],
 }
 
 
