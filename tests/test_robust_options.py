@@ -26,6 +26,20 @@ FOUND_WITH_THRESHOLDS = (2.678, 0.0511)
 REPLAY_HORIZON = 13.0
 
 
+def _replay(study, gains, evaluation, run, t_final=REPLAY_HORIZON, **options):
+    """Landing ``run`` of ``study`` (its sampled runway, mass, faults and noise key; the study
+    file reports it dry, as ``gains`` assume) flown with the study's loop and ``options``
+    replaced in it: ``(sample, simulate result)``."""
+    from eabs_jax.batch import base_key
+    from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
+
+    sample = sample_run(study.space, base_key(study.seed), run)
+    return sample, simulate(run_params(study.base_params("dry"), sample), gains,
+                            run_scenario(sample, study.reference_bandwidth), sample.key,
+                            evaluation, dt=study.dt, t_final=t_final,
+                            config=study.loop._replace(**options))
+
+
 def _run(params, **options):
     config = LoopConfig(record_every=10, **options)
     return simulate(params, gains(), make_scenario(target=0.1), jax.random.PRNGKey(0), EVAL,
@@ -282,8 +296,6 @@ def test_deceleration_guard_keeps_the_wheels_of_the_studys_lock_ups_rolling(wide
     gate alone keeps 9385 rolling too.)"""
     from pathlib import Path
 
-    from eabs_jax.batch import base_key
-    from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
     from eabs_jax.closed_loop import ROBUST_LOOP
     from studies.landing import ROBUST_EVAL_START
     from studies.montecarlo.study import load_study
@@ -291,16 +303,13 @@ def test_deceleration_guard_keeps_the_wheels_of_the_studys_lock_ups_rolling(wide
     study = load_study(Path(__file__).resolve().parents[1] / "studies/examples/robust.toml")
     evaluation = default_evaluation(study.window, FOUND_WITH_THRESHOLDS, ROBUST_EVAL_START)
     for run in (9385, 8344, 9903):
-        sample = sample_run(study.space, base_key(study.seed), run)
-        assert int(sample.reported) == 0                  # reported dry: the wide_gains preset
-        results = {decel: simulate(run_params(study.base_params("dry"), sample), wide_gains,
-                                   run_scenario(sample, study.reference_bandwidth), sample.key,
-                                   evaluation, dt=study.dt, t_final=study.t_final,
-                                   config=study.loop._replace(
-                                       guard_deceleration=decel,
-                                       sensor_suspect=ROBUST_LOOP["sensor_suspect"] if decel
-                                       else 0.0, learn_elasticity=0.0))
-                   for decel in (0.0, ROBUST_LOOP["guard_deceleration"])}
+        results = {}
+        for decel in (0.0, ROBUST_LOOP["guard_deceleration"]):
+            sample, results[decel] = _replay(
+                study, wide_gains, evaluation, run, study.t_final, guard_deceleration=decel,
+                sensor_suspect=ROBUST_LOOP["sensor_suspect"] if decel else 0.0,
+                learn_elasticity=0.0)
+            assert int(sample.reported) == 0              # reported dry: the wide_gains preset
         assert bool(results[0.0].metrics.lockup), run
         assert not bool(results[ROBUST_LOOP["guard_deceleration"]].metrics.lockup), run
 
@@ -313,24 +322,19 @@ def test_suspect_sensor_release_keeps_a_stuck_sensors_hidden_wheel_rolling(wide_
     is above half its threshold (``sensor_suspect``) the wheel keeps rolling."""
     from pathlib import Path
 
-    from eabs_jax.batch import base_key
-    from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
     from eabs_jax.closed_loop import ROBUST_LOOP
     from studies.landing import ROBUST_EVAL_START
     from studies.montecarlo.study import load_study
 
     study = load_study(Path(__file__).resolve().parents[1] / "studies/examples/robust.toml")
     evaluation = default_evaluation(study.window, (3.173, 1.145), ROBUST_EVAL_START)
-    sample = sample_run(study.space, base_key(study.seed), 6642)
     from eabs_jax.faults import FAULT_KINDS
 
-    assert int(sample.reported) == 0 and int(sample.sensor.kind) == FAULT_KINDS["stuck"]
     locked = {}
     for suspect in (0.0, ROBUST_LOOP["sensor_suspect"]):
-        result = simulate(run_params(study.base_params("dry"), sample), wide_gains,
-                          run_scenario(sample, study.reference_bandwidth), sample.key,
-                          evaluation, dt=study.dt, t_final=study.t_final,
-                          config=study.loop._replace(sensor_suspect=suspect))
+        sample, result = _replay(study, wide_gains, evaluation, 6642, study.t_final,
+                                 sensor_suspect=suspect)
+        assert int(sample.reported) == 0 and int(sample.sensor.kind) == FAULT_KINDS["stuck"]
         assert bool(result.metrics.sensor_alarm)
         locked[suspect] = bool(result.metrics.lockup)
     assert locked == {0.0: True, ROBUST_LOOP["sensor_suspect"]: False}
@@ -346,8 +350,6 @@ def test_low_speed_suspect_keeps_the_wheels_of_sensors_stuck_before_their_alarm_
     time and both keep rolling."""
     from pathlib import Path
 
-    from eabs_jax.batch import base_key
-    from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
     from eabs_jax.closed_loop import ROBUST_LOOP
     from eabs_jax.faults import FAULT_KINDS
     from studies.landing import ROBUST_EVAL_START
@@ -359,14 +361,10 @@ def test_low_speed_suspect_keeps_the_wheels_of_sensors_stuck_before_their_alarm_
     low = ROBUST_LOOP["sensor_suspect_low_speed"]
     locked = {}
     for run in (16592, 39870):
-        sample = sample_run(study.space, base_key(study.seed), run)
-        assert int(sample.runway) == 4 and int(sample.sensor.kind) == FAULT_KINDS["stuck"]
         for fraction in (0.0, low):
-            result = simulate(run_params(study.base_params("dry"), sample), wide_gains,
-                              run_scenario(sample, study.reference_bandwidth), sample.key,
-                              evaluation, dt=study.dt, t_final=REPLAY_HORIZON,
-                              config=study.loop._replace(sensor_suspect_low_speed=fraction,
-                                                         record_every=100))
+            sample, result = _replay(study, wide_gains, evaluation, run,
+                                     sensor_suspect_low_speed=fraction, record_every=100)
+            assert int(sample.runway) == 4 and int(sample.sensor.kind) == FAULT_KINDS["stuck"]
             locked[run, fraction] = bool(result.metrics.lockup)
     assert locked == {(16592, 0.0): True, (16592, low): False,
                       (39870, 0.0): True, (39870, low): False}
@@ -407,8 +405,6 @@ def test_elasticity_gate_keeps_a_faulty_sensors_slip_out_of_the_curve_scale(wide
     wheels keep rolling."""
     from pathlib import Path
 
-    from eabs_jax.batch import base_key
-    from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
     from eabs_jax.closed_loop import ROBUST_LOOP
     from studies.landing import ROBUST_EVAL_START
     from studies.montecarlo.study import load_study
@@ -418,15 +414,10 @@ def test_elasticity_gate_keeps_a_faulty_sensors_slip_out_of_the_curve_scale(wide
     evaluation = default_evaluation(study.window, FOUND_WITH_THRESHOLDS, ROBUST_EVAL_START)
     locked, scale_rise = {}, {}
     for run in (74738, 68800):                 # lock at 7.96 s and 12.36 s
-        sample = sample_run(study.space, base_key(study.seed), run)
-        assert int(sample.runway) == 4
         for bound in (0.0, ROBUST_LOOP["learn_elasticity"]):
-            result = simulate(run_params(study.base_params("dry"), sample), wide_gains,
-                              run_scenario(sample, study.reference_bandwidth), sample.key,
-                              evaluation, dt=study.dt, t_final=REPLAY_HORIZON,
-                              config=study.loop._replace(learn_elasticity=bound,
-                                                         record_every=100))
-            assert bool(result.metrics.sensor_alarm)
+            sample, result = _replay(study, wide_gains, evaluation, run,
+                                     learn_elasticity=bound, record_every=100)
+            assert int(sample.runway) == 4 and bool(result.metrics.sensor_alarm)
             locked[run, bound] = bool(result.metrics.lockup)
             t, scale = np.asarray(result.trace.t), np.asarray(result.trace.friction_scale)
             scale_rise[run, bound] = scale.max() / scale[(t > 1.5) & (t < 2.0)].mean() - 1.0
@@ -449,8 +440,6 @@ def test_degraded_mode_keeps_the_blind_wheels_of_the_full_stop_study_rolling(wid
     then, the curve scale learnt at every slip: with the elasticity gate 3452 rolls at 0.8.)"""
     from pathlib import Path
 
-    from eabs_jax.batch import base_key
-    from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
     from eabs_jax.closed_loop import ROBUST_LOOP
     from eabs_jax.faults import FAULT_KINDS
     from studies.landing import ROBUST_EVAL_START
@@ -467,13 +456,10 @@ def test_degraded_mode_keeps_the_blind_wheels_of_the_full_stop_study_rolling(wid
                                                            "fallback_low_speed_scale")}}
     locked = {}
     for run in (7560, 3452):
-        sample = sample_run(study.space, base_key(study.seed), run)
-        assert int(sample.reported) == 0 and int(sample.sensor.kind) == FAULT_KINDS["stuck"]
         for name, options in designs.items():
-            result = simulate(run_params(study.base_params("dry"), sample), wide_gains,
-                              run_scenario(sample, study.reference_bandwidth), sample.key,
-                              evaluation, dt=study.dt, t_final=REPLAY_HORIZON,
-                              config=study.loop._replace(record_every=100, **options))
+            sample, result = _replay(study, wide_gains, evaluation, run, record_every=100,
+                                     **options)
+            assert int(sample.reported) == 0 and int(sample.sensor.kind) == FAULT_KINDS["stuck"]
             assert bool(result.metrics.sensor_alarm), (run, name)
             locked[run, name] = bool(result.metrics.lockup)
     assert locked == {(7560, "target 0.8"): True, (7560, "target 0.8, force release"): False,
