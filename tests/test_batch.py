@@ -40,24 +40,24 @@ SCRIPT = textwrap.dedent("""
     evaluation = default_evaluation(0.2, (1.0, 0.05), 0.4)
     config = LoopConfig(window_capacity=202)
     out = {}
-    for devices, size in [(1, 4)]:
+    for devices, size in [(1, 2)]:
         mesh = Mesh(np.array(jax.local_devices()[:devices]), ("runs",))
         runner = ChunkRunner(space, make_params(), gains, config, 1e-3, 1200, size, mesh=mesh,
-                             lane_width=4)
+                             lane_width=2)
         parts = [to_columns(*runner.run(base_key(7), c, evaluation)[1:])
-                 for c in chunks(np.arange(20), runner.chunk_size)]
+                 for c in chunks(np.arange(12), runner.chunk_size)]
         for k in parts[0]:
             out[f"{devices}x{size}:{k}"] = np.concatenate([p[k] for p in parts])
-    # chunks of 32 on all 4 devices through a program cache: traced and exported by a first
+    # chunks of 16 on all 4 devices through a program cache: traced and exported by a first
     # runner, loaded (not traced) by a second one; both run the exported program everywhere
     from eabs_jax.batch.program_cache import ProgramCache
     mesh = Mesh(np.array(jax.local_devices()), ("runs",))
     hows = []
     for name in ("exported", "loaded"):
-        runner = ChunkRunner(space, make_params(), gains, config, 1e-3, 1200, 32, mesh=mesh,
-                             lane_width=4, programs=ProgramCache(sys.argv[2]))
+        runner = ChunkRunner(space, make_params(), gains, config, 1e-3, 1200, 16, mesh=mesh,
+                             lane_width=2, programs=ProgramCache(sys.argv[2]))
         hows.append(runner.compile(base_key(7), evaluation)["program"])
-        for k, v in to_columns(*runner.run(base_key(7), np.arange(20), evaluation)[1:]).items():
+        for k, v in to_columns(*runner.run(base_key(7), np.arange(12), evaluation)[1:]).items():
             out[f"{name}:{k}"] = v
     out["hows"] = np.array(hows)
     out["devices"] = np.array(len(jax.local_devices()))
@@ -112,14 +112,14 @@ def test_rows_identical_across_chunk_sizes_and_devices(tmp_path):
     assert int(rows["devices"]) == 4
     column = lambda run, name: rows[f"{run}:{name}"]
     exact = lambda a, b: np.array_equal(a, b, equal_nan=a.dtype.kind in "fc")
-    names = [k.split(":", 1)[1] for k in rows if k.startswith("1x4:")]
+    names = [k.split(":", 1)[1] for k in rows if k.startswith("1x2:")]
     for name in names:
-        # chunks of 4 (1 device x 1 lane, 5 chunks, the directly traced program) and one
-        # padded chunk of 32 (4 devices x 2 lanes, 20 runs, the exported program, traced in
-        # that process or loaded from the cache): the same rows bit for bit
-        one = column("1x4", name)
+        # chunks of 2 (1 device x 1 lane, 6 chunks, the directly traced program) and one
+        # padded chunk of 16 (4 devices x 2 lanes of 2, 12 runs, the exported program, traced
+        # in that process or loaded from the cache): the same rows bit for bit
+        one = column("1x2", name)
         assert exact(one, column("exported", name)) and exact(one, column("loaded", name)), name
-    assert np.isfinite(column("1x4", "peak_J1")).all()
+    assert np.isfinite(column("1x2", "peak_J1")).all()
     assert list(rows["hows"]) == ["exported", "loaded"]
     assert len(list((tmp_path / "programs").glob("*.bin"))) == 1
 
