@@ -115,6 +115,18 @@ def test_resume_of_another_study_refused(setup, tmp_path, capsys, name, old, new
     assert _files(out) == before  # nothing rewritten, nothing mixed in
 
 
+def test_refusal_names_code_that_differs_only_in_uncommitted_changes():
+    """Two trees at one commit, one with uncommitted source changes: the message shows both
+    code values and they read differently (a cut at 12 characters made them look equal)."""
+    from studies.montecarlo.fingerprint import describe
+
+    revision = "52b4bbe2d326b69bc821a96dbeb2893fa6f7b4c8"
+    stored, now = {"code": revision}, {"code": revision + "+dirty.0123456789abcdef"}
+    message = describe(["code"], stored, now)
+    assert message == "code (stored 52b4bbe2d326, now 52b4bbe2d326+dirty.0123456789abcdef)"
+    assert describe(["seed"], {"seed": 1}, {"seed": 0}) == "seed (stored 1, now 0)"
+
+
 def test_fingerprint_in_every_part_manifest_and_meta(setup):
     out = setup / "ref"
     meta = json.loads((out / "meta.json").read_text())

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from studies.commands import add_command
 from studies.commands.model import add_param_options, params_from_args
-from studies.landing import FAULT_SPEC_HELP, LOOPS
+from studies.landing import FAULT_SPEC_HELP, LOOPS, ROBUST_THRESHOLDS
 
 DESCRIPTION = """\
 Fly one landing and plot it.
@@ -21,7 +21,7 @@ observers and controller use), mass, initial speed and faults per channel.
 (docs/method.md section 3a: friction estimate, momentum wheel speed and residual, anti-lock
 guard, sensor fallback, peak-slip search; gains over the friction box mu_m in [mu_L, 1.3] and
 the masses 4500-6500 kg; lambda* = 0.8 x the reported curve's peak slip; alarms from 2 s),
-with that study's thresholds J1_th = 3.173, J2_th = 1.145 unless --thresholds is given.
+with that study's thresholds J1_th = {j1:g}, J2_th = {j2:g} unless --thresholds is given.
 --loop paper: the paper's design (observers and controller on the reported curve, gains
 synthesised for the reported runway and mass, lambda* = 0.1, alarms from 1 s), thresholds
 calibrated on fault-free runs with other noise seeds (sup x --margin) unless --thresholds is
@@ -44,7 +44,7 @@ Examples:
 
 --open-loop: constant motor current from x(0) = [v0, w0, Pa0, wm0], no controller, until
 v <= v_L; writes DIR/open_loop.png and DIR/open_loop.json.
-"""
+""".format(j1=ROBUST_THRESHOLDS[0], j2=ROBUST_THRESHOLDS[1])
 
 
 def register(subparsers) -> None:

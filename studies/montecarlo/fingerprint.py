@@ -112,12 +112,22 @@ def differences(stored, current: dict) -> list[str]:
     return [f for f in FIELDS if stored.get(f) != current.get(f)]
 
 
+def short_value(value):
+    """A fingerprint value for a message: a long digest cut to 12 characters, a suffix after
+    ``+`` (the ``+dirty.<digest>`` of uncommitted changes, :func:`code_identity`) kept whole,
+    so that two values that differ only there still read differently."""
+    if not isinstance(value, str) or len(value) <= 16:
+        return value
+    head, plus, suffix = value.partition("+")
+    return head[:12] + plus + suffix
+
+
 def describe(fields: list[str], stored, current: dict) -> str:
     """``seed (stored 1, now 0), gains (...)`` for an error message."""
     stored = stored if isinstance(stored, dict) else {}
-    short = lambda v: v[:12] if isinstance(v, str) and len(v) > 16 else v
     return ", ".join(f if f not in current else
-                     f"{f} (stored {short(stored.get(f))}, now {short(current.get(f))})"
+                     f"{f} (stored {short_value(stored.get(f))}, "
+                     f"now {short_value(current.get(f))})"
                      for f in fields)
 
 
