@@ -12,7 +12,7 @@ from eabs_jax.tuning import (SurrogateConfig, TuneParams, exact_terms, project_t
                              surrogate_terms, tune_evaluation)
 from eabs_jax.tuning.losses import annealed
 from eabs_jax.tuning.optimize import _shrunk_step
-from tuning_fixtures import TP0, gains, loss_fn, objective, value_and_grads
+from tuning_fixtures import TP0, gains, loss_fn, value_and_grads
 
 
 def _fd(f, tp, leaf, index, h):
@@ -34,17 +34,37 @@ def test_gradient_threshold_and_window_match_central_differences():
         assert abs(fd) > 1e-6          # the check is not vacuous
 
 
-def test_tuner_anneals_and_returns_the_lowest_exact_training_objective():
-    obj = objective()
-    obj_annealed = lambda tp, gains=gains(), cfg=obj.surrogate: obj(tp, gains, cfg)
-    obj_annealed.weights = obj.weights
-    obj_annealed.surrogate = obj.surrogate._replace(temperature_final=0.05)
-    res = tune_evaluation(obj_annealed, TP0, steps=3, learning_rate=0.1, log=None)
+def test_tuner_anneals_the_temperature_into_the_objective_and_selects_by_the_exact_one():
+    """The surrogate temperature falls geometrically over the iterations (0.2 -> 0.05 in
+    three) and each iteration's objective is evaluated at that iteration's temperature (the
+    fake surrogate is the temperature times a quadratic, so its value tells which temperature
+    it saw); the returned iterate is the one of lowest exact objective.  (The study objective
+    itself runs through the tuner in ``tests/test_examples.py``, ``eabs tune``.)"""
+    from eabs_jax.tuning import LossWeights, StudyTerms
+
+    def terms(x):
+        z = jnp.zeros(())
+        return StudyTerms(x, z, z, z, z, z, z, z)
+
+    def fake(tp, cfg=None):
+        quadratic = jnp.sum((tp.log_thresholds - 2.0) ** 2)
+        exact = (tp.log_thresholds[0] - 0.12) ** 2
+        soft = cfg.temperature * quadratic
+        return soft, (terms(soft), terms(jax.lax.stop_gradient(exact)))
+
+    fake.weights = LossWeights()
+    fake.surrogate = SurrogateConfig(temperature=0.2, max_temperature=0.02,
+                                     temperature_final=0.05)
+    res = tune_evaluation(fake, TuneParams(jnp.zeros(2), jnp.log(jnp.asarray(0.5))), steps=3,
+                          learning_rate=0.1, log=None)
     hist = res.history
     assert set(hist[0]["exact"]) == set(hist[0]["surrogate"])
     assert [round(h["temperature"], 12) for h in hist] == [0.2, 0.1, 0.05]
+    for h in hist:
+        quadratic = float(np.sum((np.log(h["thresholds"]) - 2.0) ** 2))
+        np.testing.assert_allclose(h["loss"], h["temperature"] * quadratic, rtol=1e-12)
     exact = [h["exact_loss"] for h in hist]
-    assert res.selected == int(np.argmin(exact))
+    assert res.selected == int(np.argmin(exact)) == 1      # neither the first nor the last
     assert np.allclose(np.exp(np.asarray(res.params.log_thresholds)),
                        hist[res.selected]["thresholds"])
 
