@@ -191,7 +191,127 @@ def test_eabs_bench_quick_runs(tmp_path):
     # the loop variants of the quick mode (continuous and digital), paired, in the table
     ratio = result["variants"]["ratios"]["digital_over_continuous"]["4"]
     assert set(ratio) >= {"min", "median", "max"} and ratio["min"] > 0
-    assert set(result["variants"]["results"]) == {"continuous", "digital"}
+    # ... and the numpy peer of the continuous loop in the same repeats
+    assert set(result["variants"]["results"]) == {"continuous", "digital", "numpy_continuous"}
+    assert result["variants"]["ratios"]["continuous_over_numpy"]["4"]["min"] > 0
     from studies.bench.results import _variants
 
     assert any(line.startswith("| 4 | ") for line in _variants(result))
+
+
+ROBUST_N = 600
+#: Evaluation of the robust test: an early start (the search's dither and the curve scale's
+#: full-rate learning before it) and low thresholds, so that J1 alarms inside the horizon.
+ROBUST_EVAL = default_evaluation(window=0.05, thresholds=(0.5, 0.5), start=0.4)
+
+
+def robust_scenario(kind):
+    """A wet patch from 0.15 s (the curve scale learns it), then faults after the evaluation
+    start: a sensor reading 30 rad/s slow and a 40 A current excess (``"both"``: J1 alarms, the
+    fallback starts; the over-braked wheel sets off every release of the guard: controller and
+    momentum slip, measured and momentum wheel deceleration), or a stuck sensor and a loss of
+    effectiveness with smooth edges (``"other"``: the latch; ``"low_speed"``: the same from
+    7 m/s, the low-speed schedules of the suspect sensor and the degraded target, the run
+    stopping at v_L inside the horizon)."""
+    if kind == "both":
+        fs = make_fault("bias", onset=0.4, magnitude=-30.0, channel="sensor")
+        fa = make_fault("pulse", onset=0.42, duration=0.1, magnitude=40.0, channel="actuator")
+    else:
+        fs = make_fault("stuck", onset=0.3, channel="sensor", edge=0.01)
+        fa = make_fault("loss_of_effectiveness", onset=0.32, magnitude=0.5, channel="actuator",
+                        edge=0.005)
+    return make_scenario(sensor=fs, actuator=fa, target=0.1, friction_step_time=0.15,
+                         friction_step_scale=0.85)
+
+
+@pytest.fixture(scope="module")
+def robust_setup():
+    from eabs_jax.closed_loop import ROBUST_LOOP
+    from eabs_jax.closed_loop.designs import design_params
+
+    params = design_params("robust")
+    # record_every only adds the trace the branch checks read (the numpy peer ignores it)
+    return params, standin_gains(params), LoopConfig(**ROBUST_LOOP, window_capacity=60,
+                                                     record_every=1)
+
+
+@pytest.mark.parametrize("kind", ["both", "other", "low_speed"])
+def test_numpy_robust_loop_matches_eabs_jax(robust_setup, kind):
+    """The hand-written numpy robust loop against ``simulate_jit`` of the runway-robust loop
+    (``LoopConfig(**ROBUST_LOOP)``): final states (plant, observers, friction and momentum
+    estimates, search, filters) and every metric; and the trace shows that the robust branches
+    ran."""
+    from eabs_jax.closed_loop.step import SEARCH_TAPER
+    from eabs_jax.estimation.slip_search import DITHER_FREQUENCY, DITHER_SLIP_CAP
+    from studies.bench.numpy_robust_loop import NumpyRobustLoop
+
+    params, g, config = robust_setup
+    if kind == "low_speed":   # the same gains: the premise box is unchanged
+        params = params._replace(v0=7.0, w0=7.0 / params.R)
+    sc = robust_scenario(kind)
+    keys = _keys()
+    draws = _draws(keys, ROBUST_N)
+    res = NumpyRobustLoop(params, g, sc, ROBUST_EVAL, DT, config).run(
+        2, ROBUST_N, draws=lambda k: draws[:, k])
+    sim = jax.vmap(lambda k: simulate_jit(params, g, sc, k, ROBUST_EVAL, DT, ROBUST_N,
+                                          config))(keys)
+    f = sim.final
+    _close(res.x, f.x, rtol=1e-9, atol=1e-8)
+    _close(res.z1, f.z1, rtol=1e-9, atol=1e-8)
+    _close(res.z2, f.z2, rtol=1e-9, atol=1e-8)
+    _close(res.fa_hat, f.fa_hat, rtol=1e-9, atol=1e-10)
+    _close(res.ref, np.stack([f.ref.Pa_r, f.ref.dPa_r], 1), rtol=1e-9, atol=1e-8)
+    _close(res.running, f.window.running, rtol=1e-9, atol=1e-8)
+    _close(res.J, f.J, rtol=1e-9, atol=1e-10)
+    _close(res.friction, np.stack(jax.tree_util.tree_leaves(f.friction), 1), rtol=1e-9,
+           atol=1e-10)
+    _close(res.momentum, np.stack(jax.tree_util.tree_leaves(f.momentum), 1), rtol=1e-9,
+           atol=1e-10)
+    _close(res.search, np.concatenate([np.reshape(a, (2, -1)) for a in
+                                       jax.tree_util.tree_leaves(f.search)], 1),
+           rtol=1e-9, atol=1e-10)
+    for name in ("fallback", "guard_hold", "wheel_lowpass", "momentum_lowpass", "latched"):
+        _close(getattr(res, name), getattr(f, name), rtol=1e-12, atol=1e-10)
+    assert set(res.metrics) == set(sim.metrics._fields)
+    for name, value in res.metrics.items():
+        _close(value, getattr(sim.metrics, name), rtol=1e-7, atol=1e-9)
+
+    # the branches ran: the guard released, the curve scale learnt the wet patch, the search
+    # dithered lambda* before the evaluation start
+    tr, t = sim.trace, np.asarray(sim.trace.t[0])
+    assert np.all(np.asarray(tr.guard).sum(1) > 0)
+    assert np.all(np.abs(res.friction[:, 4] - 1.0) > 0.02)
+    x_r = np.asarray(tr.x_r)
+    slip_star = 1.0 - x_r[..., 1] * params.R / x_r[..., 0]
+    before = t < float(ROBUST_EVAL.start) - SEARCH_TAPER
+    dither = DITHER_SLIP_CAP * np.sin(2.0 * np.pi * DITHER_FREQUENCY * t[before])
+    assert np.max(np.abs(dither)) > 0.9 * DITHER_SLIP_CAP
+    assert np.max(np.abs(slip_star[:, before] - sc.target - dither)) < 1e-3
+    if kind == "low_speed":
+        # every run stopped at v_L inside the horizon, its states frozen there
+        assert np.all(res.metrics["status"] == 0) and np.all(res.x[:, 0] <= params.v_L)
+        assert np.all(np.isfinite(res.metrics["stopping_distance"]))
+        return
+    # J1 alarmed: the sensor fallback started; the search adapted lambda*
+    assert np.all(res.metrics["sensor_alarm"]) and np.all(res.fallback > 0)
+    assert np.all(res.search[:, 7] != 0.0)
+    if kind == "both":
+        # the guard released after the brake application too
+        assert np.all(np.asarray(tr.guard)[:, t >= float(ROBUST_EVAL.start)].sum(1) > 0)
+    else:
+        # the stuck sensor held its value from the onset on
+        assert np.all(res.latched != np.asarray(f.x[:, 1]))
+
+
+def test_numpy_robust_loop_refuses_other_options(params, gains):
+    from eabs_jax.closed_loop import ROBUST_LOOP
+    from studies.bench.numpy_robust_loop import NumpyRobustLoop
+
+    for option, value in (("guard_margin", 0.1), ("controller", "digital"),
+                          ("precision", "float32"), ("scheme", "estimate"),
+                          ("fallback_force_margin", 0.1), ("window", "exponential")):
+        config = LoopConfig(**{**ROBUST_LOOP, option: value})
+        with pytest.raises(ValueError, match=option):
+            NumpyRobustLoop(params, gains, scenario(), EVAL, DT, config)
+    with pytest.raises(ValueError, match="numpy robust loop: scheme="):
+        NumpyRobustLoop(params, gains, scenario(), EVAL, DT, LoopConfig())   # the paper's

@@ -155,11 +155,19 @@ class Setup:
         one = self.one_run(n_steps, step, config)
         return jax.jit(in_lanes(jax.vmap(one), lane))
 
-    def numpy_loop(self):
+    def numpy_loop(self, config=None):
+        """The hand-written numpy peer of the paper's loop (``config``: the setup's)."""
         from studies.bench.numpy_loop import NumpyClosedLoop
 
         return NumpyClosedLoop(self.params, self.gains, self.scenario, self.evaluation, DT,
-                               self.config)
+                               self.config if config is None else config)
+
+    def numpy_robust_loop(self, config):
+        """The hand-written numpy peer of the runway-robust loop ``config``."""
+        from studies.bench.numpy_robust_loop import NumpyRobustLoop
+
+        return NumpyRobustLoop(self.params, self.gains, self.scenario, self.evaluation, DT,
+                               config)
 
 
 def in_lanes(batched, lane):
@@ -268,12 +276,21 @@ def loop_variants() -> dict:
 def bench_variants(s: Setup, cfg: dict, log) -> dict:
     """Throughput of :func:`loop_variants` at ``variant_batches`` (lanes of ``cfg["lane"]``),
     the variants timed in turn within each repeat; the ratios (steps/s of the first over the
-    second of each pair) are paired per repeat."""
+    second of each pair) are paired per repeat.  The hand-written numpy peers of the
+    ``continuous`` and the ``robust`` variant (:mod:`studies.bench.numpy_loop`,
+    :mod:`studies.bench.numpy_robust_loop`; ``numpy_steps`` steps, at the ``numpy_batches``,
+    none when the key is absent) are timed in the same repeats: ``continuous_over_numpy`` and
+    ``robust_over_numpy``."""
     R, n = cfg["repeats"], cfg["steps"]
     variants = loop_variants()
     if cfg["variants"] is not None:           # a subset (the quick mode: two compilations)
         variants = {name: variants[name] for name in cfg["variants"]}
     res = {name: {} for name in variants}
+    peers = {"continuous": lambda: s.numpy_loop(variants["continuous"]),
+             "robust": lambda: s.numpy_robust_loop(variants["robust"])}
+    peers = {name: make() for name, make in peers.items()
+             if name in variants and cfg.get("numpy_batches")}
+    res.update({f"numpy_{name}": {} for name in peers})
     pairs = {"digital_over_continuous": ("digital", "continuous"),
              "float32_over_float64": ("float32", "continuous"),
              "robust_digital_over_robust": ("robust_digital", "robust"),
@@ -281,6 +298,7 @@ def bench_variants(s: Setup, cfg: dict, log) -> dict:
              "robust_over_continuous": ("robust", "continuous")}
     pairs = {name: pair for name, pair in pairs.items() if set(pair) <= set(variants)}
     ratios = {name: {} for name in pairs}
+    ratios.update({f"{name}_over_numpy": {} for name in peers})
     for B in cfg["variant_batches"]:
         keys = s.keys(B)
         compiled = {}
@@ -289,16 +307,27 @@ def bench_variants(s: Setup, cfg: dict, log) -> dict:
             compiled[name], comp, _ = compile_and_time(fn, (keys,), 0)
             res[name][B] = {"compile_s": comp, "steps_per_s": []}
         times = {name: [] for name in variants}
-        for _ in range(R):
+        timed_peers = peers if B in cfg.get("numpy_batches", ()) else {}
+        t_np = {name: [] for name in timed_peers}
+        for r in range(R):
             for name in variants:
                 times[name].append(_timed(compiled[name], keys))
+            for name, peer in timed_peers.items():
+                t0 = time.perf_counter()
+                peer.run(B, cfg["numpy_steps"], seed=r)
+                t_np[name].append(time.perf_counter() - t0)
         for name in variants:
             res[name][B]["steps_per_s"] = [B * n / t for t in times[name]]
         for ratio, (fast, slow) in pairs.items():
             ratios[ratio][B] = stats(np.array(times[slow]) / np.array(times[fast]))
+        for name in timed_peers:
+            np_thr = [B * cfg["numpy_steps"] / t for t in t_np[name]]
+            res[f"numpy_{name}"][B] = {"steps_per_s": np_thr, "steps": cfg["numpy_steps"]}
+            ratios[f"{name}_over_numpy"][B] = stats(
+                np.array(res[name][B]["steps_per_s"]) / np.array(np_thr))
         log(f"variants B={B}: " + ", ".join(
-            f"{name} {np.median(res[name][B]['steps_per_s']):.3g}" for name in variants)
-            + " steps/s")
+            f"{name} {np.median(res[name][B]['steps_per_s']):.3g}"
+            for name in [*variants, *(f"numpy_{p}" for p in timed_peers)]) + " steps/s")
     return {"results": res, "ratios": ratios, "steps": n,
             "configs": {name: dict(c._asdict()) for name, c in variants.items()}}
 

@@ -308,15 +308,8 @@ class NumpyClosedLoop:
             rhs = self.rhs(u, Pa_star, noise, tau, latched)
 
             s0 = [x, z1, z2, fah, ref]
-            k1 = rhs(t, s0)
-            k2 = rhs(t + 0.5 * dt, [a + 0.5 * dt * b for a, b in zip(s0, k1)])
-            k3 = rhs(t + 0.5 * dt, [a + 0.5 * dt * b for a, b in zip(s0, k2)])
-            k4 = rhs(t + dt, [a + dt * b for a, b in zip(s0, k3)])
-            s1 = [a + dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4_)
-                  for a, b1, b2, b3, b4_ in zip(s0, k1, k2, k3, k4)]
-            s1[0][:, 1] = np.maximum(s1[0][:, 1], 0.0)
             active = x[:, 0] > q["v_L"]
-            new = [np.where(active[:, None], a, b) for a, b in zip(s1, s0)]
+            new = rk4_projected(rhs, t, s0, dt, active)
 
             e_y1 = y - (xc1[:, :nx] @ self.C.T + xc1[:, nx:] @ self.G.T)
             e_y2 = y - (xc2[:, :nx] @ self.C.T + xc2[:, nx:] @ self.G.T)
@@ -327,13 +320,9 @@ class NumpyClosedLoop:
             if cfg.window == "exponential":
                 run_new = running * math.exp(-dt / self.window) + energy * dt
                 J = np.sqrt(run_new)
+                running = np.where(active[:, None], run_new, running)
             else:
-                oldest = buf[:, :, (k - n_w) % cap]
-                run_new = running + energy - oldest
-                slot = k % cap
-                buf[:, :, slot] = np.where(active[:, None], energy, buf[:, :, slot])
-                J = np.sqrt(np.maximum(run_new + frac * oldest, 0.0) * dt)
-            running = np.where(active[:, None], run_new, running)
+                running, J = ring_window(buf, running, energy, k, n_w, frac, dt, active)
 
             raw = self.premises_raw(np.maximum(xc2[:, 0], 1e-3), xc2[:, 1])
             span = self.U - self.L
@@ -344,6 +333,30 @@ class NumpyClosedLoop:
             x, z1, z2, fah, ref = new
         metrics = _finalize(acc, x[:, 0] > q["v_L"], onset, dt)
         return NumpyResult(x, z1, z2, fah, ref, running, metrics)
+
+
+def ring_window(buf, running, energy, k, n_w, frac, dt, active):
+    """``window_update`` of the ring window at step ``k`` (``buf`` updated in place):
+    ``(running sums kept, J)``; runs with ``active`` false keep their sums and slot."""
+    oldest = buf[:, :, (k - n_w) % len(buf[0, 0])]
+    run_new = running + energy - oldest
+    slot = k % len(buf[0, 0])
+    buf[:, :, slot] = np.where(active[:, None], energy, buf[:, :, slot])
+    J = np.sqrt(np.maximum(run_new + frac * oldest, 0.0) * dt)
+    return np.where(active[:, None], run_new, running), J
+
+
+def rk4_projected(rhs, t, s0, dt, active):
+    """One classical RK4 step of ``ds/dt = rhs(t, s)`` over the list of arrays ``s0`` (the
+    plant state first), ``w >= 0`` projected, runs with ``active`` false held."""
+    k1 = rhs(t, s0)
+    k2 = rhs(t + 0.5 * dt, [a + 0.5 * dt * b for a, b in zip(s0, k1)])
+    k3 = rhs(t + 0.5 * dt, [a + 0.5 * dt * b for a, b in zip(s0, k2)])
+    k4 = rhs(t + dt, [a + dt * b for a, b in zip(s0, k3)])
+    s1 = [a + dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+          for a, b1, b2, b3, b4 in zip(s0, k1, k2, k3, k4)]
+    s1[0][:, 1] = np.maximum(s1[0][:, 1], 0.0)
+    return [np.where(active[:, None], a, b) for a, b in zip(s1, s0)]
 
 
 def _span(profile, horizon):

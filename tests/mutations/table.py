@@ -354,4 +354,19 @@ MUTATIONS = [
                  "return curve_elasticity(jnp.maximum(slip, 1e-3), curve) < elasticity_bound")],
          tests=["tests/test_robust_options.py::test_curve_is_flat_where_the_elasticity_of_the_"
                 "reported_curve_is_small"]),
+    dict(name="momentum estimate without the brake torque",
+         defect="the momentum wheel speed integrates the external forces and the damping but "
+                "not the measured brake torque k_b Pa",
+         edits=[("eabs_jax/estimation/momentum.py",
+                 "- (p.k_b * clamp_force(y_P) + p.B_w * w_tilde) / p.J_w",
+                 "- (p.B_w * w_tilde) / p.J_w")],
+         tests=["tests/test_bench.py::test_numpy_robust_loop_matches_eabs_jax[both]"]),
+    dict(name="sensor fallback keeps the fault-corrected wheel speed",
+         defect="after J1's alarm the controller still reads y_w minus the momentum residual, "
+                "not the momentum wheel speed",
+         edits=[("eabs_jax/closed_loop/step.py",
+                 "jnp.where(state.fallback > 0.0, w_momentum, x_hat[1])",
+                 "jnp.where(state.fallback > 0.0, x_hat[1], x_hat[1])")],
+         tests=["tests/test_bench.py::test_numpy_robust_loop_matches_eabs_jax[both]"]),
 ]
+
