@@ -648,8 +648,11 @@ def run_bench(quick: bool, out: Path, log=print, overrides: dict | None = None) 
 def summary(result: dict) -> dict:
     """The headline ratios (each min/median/max over repeats)."""
     r = result["throughput"]["ratios"]
+    robust = result["variants"]["ratios"].get("robust_over_numpy", {})
     biggest = lambda d: d[max(d, key=int)] if d else None  # noqa: E731
     return {
+        "robust_over_numpy": biggest(robust),
+        "robust_over_numpy_batch": max(robust, key=int, default=None),
         "speedup_vs_numpy": biggest(r["speedup_vs_numpy"]),
         "speedup_vs_numpy_batch": max(r["speedup_vs_numpy"], key=int, default=None),
         "speedup_vs_scipy": biggest(r["speedup_vs_scipy"]),
