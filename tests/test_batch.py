@@ -237,3 +237,17 @@ def test_lanes_end_once_their_runs_stop_and_rows_keep_the_whole_horizon():
             assert np.allclose(a, c, rtol=1e-12, atol=1e-14, equal_nan=True), (name, a - c)
         else:
             assert np.array_equal(a, c), name
+
+
+def test_lane_slots_deal_the_lanes_to_the_devices_in_turn():
+    """The lane order's j-th lane lands on device j mod D, in order within the device's block;
+    a permutation of the chunk, the identity on one device."""
+    from eabs_jax.batch.runner import lane_slots
+
+    assert np.array_equal(lane_slots(8, 2, 1), np.arange(8))
+    slots = lane_slots(24, 2, 3)                  # 3 devices x 4 lanes of 2
+    assert sorted(slots) == list(range(24))
+    lane_of_device = (slots // 2) // 4, (slots // 2) % 4      # (device, lane in its block)
+    for j in range(12):                           # lane j of the order: positions 2j, 2j+1
+        assert {int(lane_of_device[0][2 * j])} == {j % 3} and lane_of_device[1][2 * j] == j // 3
+        assert slots[2 * j + 1] == slots[2 * j] + 1

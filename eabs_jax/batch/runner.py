@@ -11,8 +11,9 @@ grow with the horizon (``record_every=0``; the residual window is a ring buffer 
 
 A lane ends once all its runs have stopped (``v <= v_L``), so the runs of a chunk are put in
 lanes in the order of a guess of their braking time (``v0`` over the true curve's peak
-friction): runs that stop early share lanes that end early.  A run's metrics do not depend on
-its lane or on when the lane ended (``tests/test_batch.py``).
+friction): runs that stop early share lanes that end early, and the lanes are dealt out to
+the devices in turn (:func:`lane_slots`).  A run's metrics do not depend on its lane or on
+when the lane ended (``tests/test_batch.py``).
 """
 from __future__ import annotations
 
@@ -156,13 +157,29 @@ class ChunkRunner:
         if not 0 < n <= self.chunk_size:
             raise ValueError(f"a chunk holds 1..{self.chunk_size} runs, got {n}")
         order = self.lane_order(key0, indices, fault_free)
-        padded = np.concatenate([indices[order], np.full(self.chunk_size - n, indices[-1])])
-        live = np.arange(self.chunk_size) < n
+        slots = lane_slots(self.chunk_size, self.lane_width, self.mesh.devices.size)
+        padded, live = np.empty(self.chunk_size, np.int64), np.empty(self.chunk_size, bool)
+        padded[slots] = np.concatenate([indices[order],
+                                        np.full(self.chunk_size - n, indices[-1])])
+        live[slots] = np.arange(self.chunk_size) < n
         outputs = self._devices(*self._arguments(padded, live, key0, evaluation, fault_free))
         rows = np.empty(n, np.int64)
-        rows[order] = np.arange(n)      # row of each run in lane order
-        samples, metrics = jax.tree_util.tree_map(lambda a: a[rows], gather(outputs, n))
+        rows[order] = slots[:n]         # row of each run: its slot in the chunk
+        samples, metrics = jax.tree_util.tree_map(lambda a: a[rows], gather(outputs))
         return ChunkResult(indices, samples, metrics)
+
+
+def lane_slots(chunk_size: int, lane_width: int, n_devices: int) -> np.ndarray:
+    """Slot in the chunk of each position of the lane order: the ``j``-th lane of the order
+    (the ``j``-th shortest braking times) goes to device ``j mod D`` as the ``(j div D)``-th
+    lane of that device's block, so that every device gets its share of the lanes that end
+    early (in order, the first devices would get all of them and wait for the last).  The
+    identity on one device."""
+    position = np.arange(chunk_size)
+    lane, offset = np.divmod(position, lane_width)
+    per_device = chunk_size // (n_devices * lane_width)
+    device, lane_in_device = lane % n_devices, lane // n_devices
+    return (device * per_device + lane_in_device) * lane_width + offset
 
 
 def stack_gains(by_preset: list[GainSet]) -> GainSet:

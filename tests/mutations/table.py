@@ -327,8 +327,8 @@ MUTATIONS = [
     dict(name="lane rows back in the wrong order",
          defect="the chunk's rows are returned in lane order, not in the order of its runs",
          edits=[("eabs_jax/batch/runner.py",
-                 "rows[order] = np.arange(n)      # row of each run in lane order",
-                 "rows[:] = np.arange(n)")],
+                 "rows[order] = slots[:n]         # row of each run: its slot in the chunk",
+                 "rows[:] = slots[:n]")],
          tests=["tests/test_batch.py::test_lanes_end_once_their_runs_stop_and_rows_keep_the_whole_"
                 "horizon"]),
     dict(name="stopped lanes skip the live runs' segments",
