@@ -95,6 +95,7 @@ class ChunkRunner:
         unit = self.mesh.devices.size * lane_width
         self.lane_width = lane_width
         self.chunk_size = int(math.ceil(max(chunk_size, 1) / unit) * unit)
+        self._slots = lane_slots(self.chunk_size, lane_width, self.mesh.devices.size)
         config = config._replace(record_every=0)
 
         def lane(key0, ix, live, fault_free, evaluation, gains_stack):
@@ -157,7 +158,7 @@ class ChunkRunner:
         if not 0 < n <= self.chunk_size:
             raise ValueError(f"a chunk holds 1..{self.chunk_size} runs, got {n}")
         order = self.lane_order(key0, indices, fault_free)
-        slots = lane_slots(self.chunk_size, self.lane_width, self.mesh.devices.size)
+        slots = self._slots
         padded, live = np.empty(self.chunk_size, np.int64), np.empty(self.chunk_size, bool)
         padded[slots] = np.concatenate([indices[order],
                                         np.full(self.chunk_size - n, indices[-1])])
