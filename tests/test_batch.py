@@ -169,7 +169,8 @@ def test_program_cache_key_follows_the_closure_and_bad_files_are_misses(tmp_path
     changed = [closure(dt=5e-4), closure(n_steps=1300), closure(lane_width=2),
                closure(config=LoopConfig(window_capacity=202, ftc=False)),
                closure(base=make_params(m=5200.0)), closure(reference_bandwidth=20.0),
-               closure(space=space._replace(v0=uniform(55, 70)))]
+               closure(space=space._replace(v0=uniform(55, 70))),
+               closure(gains=stack_gains([standin_gains(make_params())] * 4))]  # one set read
     assert len({reference, *changed}) == len(changed) + 1
     (tmp_path / "k.bin").write_bytes(b"not a program")
     (tmp_path / "k.json").write_text('{"namedtuples": []}')
@@ -251,3 +252,39 @@ def test_lane_slots_deal_the_lanes_to_the_devices_in_turn():
     for j in range(12):                           # lane j of the order: positions 2j, 2j+1
         assert {int(lane_of_device[0][2 * j])} == {j % 3} and lane_of_device[1][2 * j] == j // 3
         assert slots[2 * j + 1] == slots[2 * j] + 1
+
+
+def test_one_gain_set_for_every_runway_is_read_once_with_the_same_rows():
+    """Four equal gain rows (one set for every runway, as the robust design has): the runner
+    reads the one set for the whole lane (matrix products over the lane) instead of one per
+    run; against the per-run gather every alarm, count and status is the same and every value
+    agrees to a few ulp (the products are summed in another order).  Every run here reports
+    dry, so stacks that differ only in the other presets' rows read the same gains."""
+    from eabs_jax.batch import PRESET_NAMES, stack_gains
+    from eabs_jax.closed_loop import default_evaluation
+    from eabs_jax.params import make_params
+    from studies.bench.bench_gains import standin_gains
+
+    kinds = choice([0, 1, 3])
+    channel = lambda low, high: ChannelSpace(kinds, uniform(0.2, 0.4), fixed(np.inf),
+                                             (uniform(low, high),) * 7, fixed(1.0), fixed(0.0))
+    space = SampleSpace(uniform(4500, 5500), uniform(55, 72), choice([0]), REPORTED_TRUE,
+                        (("scale", uniform(0.8, 1.2)),) * 4, None, fixed(1.0), fixed(1.0),
+                        channel(4, 8), channel(-8, -4))
+    dry, wet = (standin_gains(make_params(p)) for p in ("dry", "wet"))
+    evaluation = default_evaluation(0.2, (1.0, 0.05), 0.2)
+    rows = {}
+    for name, stack in (("shared", stack_gains([dry] * len(PRESET_NAMES))),
+                        ("per run", stack_gains([dry] + [wet] * (len(PRESET_NAMES) - 1)))):
+        runner = ChunkRunner(space, make_params(), stack, LoopConfig(window_capacity=202),
+                             1e-3, 600, 8, lane_width=4)
+        assert runner.shared_gains == (name == "shared")
+        rows[name] = to_columns(*runner.run(base_key(4), np.arange(8), evaluation)[1:])
+    assert np.isfinite(rows["shared"]["peak_J1"]).all()
+    assert rows["shared"]["sensor_alarm"].any() and not rows["shared"]["sensor_alarm"].all()
+    for column, values in rows["shared"].items():
+        other = rows["per run"][column]
+        if values.dtype.kind == "f":
+            assert np.allclose(values, other, rtol=1e-12, atol=1e-14, equal_nan=True), column
+        else:
+            assert np.array_equal(values, other), column

@@ -27,7 +27,8 @@ from jax.sharding import Mesh
 
 from eabs_jax.batch.devices import DeviceMap, gather, local_mesh
 from eabs_jax.batch.program_cache import fingerprint
-from eabs_jax.batch.sampling import RunSample, SampleSpace, run_params, run_scenario, sample_run
+from eabs_jax.batch.sampling import (RunSample, SampleSpace, rows_equal, run_gains, run_params,
+                                     run_scenario, sample_run)
 from eabs_jax.closed_loop.config import LoopConfig
 from eabs_jax.closed_loop.metrics import RunMetrics
 from eabs_jax.closed_loop.simulate import run_batch, runway_peak_friction
@@ -77,7 +78,11 @@ class ChunkRunner:
     Args:
       space: the sampling space; base: base ``Params`` (fixed overrides);
       gains: a ``GainSet`` with a leading axis of 4 (one per reported preset, in
-        ``PRESET_NAMES`` order; unused rows may repeat another preset's gains);
+        ``PRESET_NAMES`` order; unused rows may repeat another preset's gains).  When the four
+        rows are equal (one gain set for every runway, as the robust design has), every run
+        reads row 0 and the gain products are matrix products over the lane instead of one
+        product per run (faster on the CPU; the values agree with the per-run gather to a few
+        ulp, ``tests/test_batch.py``);
       config: static loop options (``record_every`` forced to 0); dt, n_steps: the horizon;
       chunk_size: runs per chunk (rounded up to a multiple of devices x lane width);
       mesh: a 1-D mesh (default: all local devices);
@@ -97,12 +102,12 @@ class ChunkRunner:
         self.chunk_size = int(math.ceil(max(chunk_size, 1) / unit) * unit)
         self._slots = lane_slots(self.chunk_size, lane_width, self.mesh.devices.size)
         config = config._replace(record_every=0)
+        self.shared_gains = shared = rows_equal(gains)
 
         def lane(key0, ix, live, fault_free, evaluation, gains_stack):
             def make_run(index):
                 sample = sample_run(space, key0, index, fault_free)
-                gains_run = jax.tree_util.tree_map(lambda g: g[sample.reported], gains_stack)
-                return (run_params(base, sample), gains_run,
+                return (run_params(base, sample), run_gains(gains_stack, sample, shared),
                         run_scenario(sample, reference_bandwidth), sample.key)
 
             samples = jax.vmap(lambda i: sample_run(space, key0, i, fault_free))(ix)
@@ -121,7 +126,7 @@ class ChunkRunner:
         self._guess = jax.jit(jax.vmap(braking_time_guess, (None, 0, None)))
         closure = None if programs is None else fingerprint(
             "ChunkRunner", space, base, config, float(dt), int(n_steps), lane_width,
-            float(reference_bandwidth))
+            float(reference_bandwidth), shared)
         self._devices = DeviceMap(local, self.mesh, self.chunk_size, programs, closure)
         self._gains = gains
         self.programs = programs

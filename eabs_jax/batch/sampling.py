@@ -24,6 +24,7 @@ import numpy as np
 from eabs_jax.batch.distributions import Dist, draw, fixed
 from eabs_jax.closed_loop.config import Scenario
 from eabs_jax.faults import FAULT_KINDS, FaultProfile
+from eabs_jax.gains import GainSet
 from eabs_jax.params import Params
 from eabs_jax.tyre import RUNWAY_PRESETS, TyreCurve, as_tyre_curve, peak_slip
 
@@ -154,6 +155,22 @@ def run_params(base: Params, sample: RunSample) -> Params:
     return base._replace(m=sample.mass, v0=sample.v0, w0=sample.v0 / base.R,
                          runway=sample.curve,
                          nominal=type(base.nominal)(*nominal[sample.reported]))
+
+
+def run_gains(gains_stack: GainSet, sample: RunSample, shared: bool = False) -> GainSet:
+    """A run's gain set: the row of its reported preset in ``gains_stack`` (leading axis: the
+    presets of :data:`PRESET_NAMES`), or with ``shared`` (every row equal, see
+    :func:`rows_equal`) row 0 for every run, so that a ``vmap`` over runs keeps the gains
+    unbatched."""
+    if shared:
+        return jax.tree_util.tree_map(lambda g: g[0], gains_stack)
+    return jax.tree_util.tree_map(lambda g: g[sample.reported], gains_stack)
+
+
+def rows_equal(gains_stack: GainSet) -> bool:
+    """Whether every row of a stacked gain set equals the first, exactly (host check)."""
+    return all(bool(np.all(np.asarray(leaf) == np.asarray(leaf)[:1]))
+               for leaf in jax.tree_util.tree_leaves(gains_stack))
 
 
 def run_scenario(sample: RunSample, reference_bandwidth: float = 30.0) -> Scenario:

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eabs_jax.batch.sampling import RunSample, run_params, run_scenario, sample_run
+from eabs_jax.batch.sampling import RunSample, run_gains, run_params, run_scenario, sample_run
 from eabs_jax.closed_loop.config import LoopConfig, Scenario
 from eabs_jax.closed_loop.metrics import RunMetrics
 from eabs_jax.closed_loop.simulate import simulate_jit
@@ -62,8 +62,7 @@ def sample_outcome(sample: RunSample, base: Params, gains_stack: GainSet, evalua
                    dt, n_steps, config, detection="space", smooth=False, need_main=True,
                    need_twin=True, reference_bandwidth: float = 30.0) -> RunOutcome:
     """:func:`run_outcome` for a Monte-Carlo ``RunSample`` (gains gathered by reported preset)."""
-    gains = jax.tree_util.tree_map(lambda g: g[sample.reported], gains_stack)
-    return run_outcome(run_params(base, sample), gains, run_scenario(sample, reference_bandwidth),
+    return run_outcome(run_params(base, sample), run_gains(gains_stack, sample), run_scenario(sample, reference_bandwidth),
                        sample.key, evaluation, bounds, dt, n_steps, config, detection, smooth,
                        need_main, need_twin)
 

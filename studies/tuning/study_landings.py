@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eabs_jax.batch import base_key, run_params, run_scenario, sample_run
+from eabs_jax.batch import base_key, run_gains, run_params, run_scenario, sample_run
 from eabs_jax.closed_loop import simulate_jit
 from eabs_jax.evaluation import Evaluation
 from eabs_jax.faults import fault_span
@@ -48,8 +48,7 @@ def landing_traces(study, gains_stack, n: int):
 
     def landing(index, key0, thresholds):
         sample = sample_run(space, key0, index, False)
-        gains = jax.tree_util.tree_map(lambda g: g[sample.reported], gains_stack)
-        result = simulate_jit(run_params(base, sample), gains,
+        result = simulate_jit(run_params(base, sample), run_gains(gains_stack, sample),
                               run_scenario(sample, study.reference_bandwidth), sample.key,
                               Evaluation(window, thresholds, start), dt, n_steps, config)
         (s_on, s_end), (a_on, a_end) = (fault_span(sample.sensor, horizon),

@@ -368,5 +368,12 @@ MUTATIONS = [
                  "jnp.where(state.fallback > 0.0, w_momentum, x_hat[1])",
                  "jnp.where(state.fallback > 0.0, x_hat[1], x_hat[1])")],
          tests=["tests/test_bench.py::test_numpy_robust_loop_matches_eabs_jax[both]"]),
+    dict(name="one gain set read although the presets' rows differ",
+         defect="the equal-rows check always passes, so every run reads the first preset's "
+                "gains whatever runway it reports",
+         edits=[("eabs_jax/batch/sampling.py",
+                 "    return all(bool(np.all(np.asarray(leaf) == np.asarray(leaf)[:1]))",
+                 "    return True or all(bool(np.all(np.asarray(leaf) == np.asarray(leaf)[:1]))")],
+         tests=["tests/test_batch.py::test_lanes_end_once_their_runs_stop_and_rows_keep_the_whole_"
+                "horizon"]),
 ]
-
