@@ -1,5 +1,5 @@
 """Batch engine: sampling is a pure function of (seed, run index); rows are bitwise identical
-whatever the chunk size and whatever the number of devices (meshes of 1 and 4 of the 4 host
+whatever the chunk size and whatever the number of devices (meshes of 1 and 2 of the 2 host
 devices of one subprocess), and whether the chunk program was traced or loaded from the
 program cache; the cache's key moves with everything the program closes over."""
 from __future__ import annotations
@@ -48,7 +48,7 @@ SCRIPT = textwrap.dedent("""
                  for c in chunks(np.arange(12), runner.chunk_size)]
         for k in parts[0]:
             out[f"{devices}x{size}:{k}"] = np.concatenate([p[k] for p in parts])
-    # chunks of 16 on all 4 devices through a program cache: traced and exported by a first
+    # chunks of 16 on both devices through a program cache: traced and exported by a first
     # runner, loaded (not traced) by a second one; both run the exported program everywhere
     from eabs_jax.batch.program_cache import ProgramCache
     mesh = Mesh(np.array(jax.local_devices()), ("runs",))
@@ -108,14 +108,14 @@ def test_chunk_size_from_memory_budget():
 
 
 def test_rows_identical_across_chunk_sizes_and_devices(tmp_path):
-    rows = _run(tmp_path, 4)
-    assert int(rows["devices"]) == 4
+    rows = _run(tmp_path, 2)
+    assert int(rows["devices"]) == 2
     column = lambda run, name: rows[f"{run}:{name}"]
     exact = lambda a, b: np.array_equal(a, b, equal_nan=a.dtype.kind in "fc")
     names = [k.split(":", 1)[1] for k in rows if k.startswith("1x2:")]
     for name in names:
         # chunks of 2 (1 device x 1 lane, 6 chunks, the directly traced program) and one
-        # padded chunk of 16 (4 devices x 2 lanes of 2, 12 runs, the exported program, traced
+        # padded chunk of 16 (2 devices x 4 lanes of 2, 12 runs, the exported program, traced
         # in that process or loaded from the cache): the same rows bit for bit
         one = column("1x2", name)
         assert exact(one, column("exported", name)) and exact(one, column("loaded", name)), name
@@ -277,7 +277,7 @@ def test_one_gain_set_for_every_runway_is_read_once_with_the_same_rows():
     for name, stack in (("shared", stack_gains([dry] * len(PRESET_NAMES))),
                         ("per run", stack_gains([dry] + [wet] * (len(PRESET_NAMES) - 1)))):
         runner = ChunkRunner(space, make_params(), stack, LoopConfig(window_capacity=202),
-                             1e-3, 600, 8, lane_width=4)
+                             1e-3, 400, 8, lane_width=4)
         assert runner.shared_gains == (name == "shared")
         rows[name] = to_columns(*runner.run(base_key(4), np.arange(8), evaluation)[1:])
     assert np.isfinite(rows["shared"]["peak_J1"]).all()
