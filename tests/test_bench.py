@@ -165,38 +165,43 @@ def test_window_update_active_mask_equals_full_select():
 
 
 def test_eabs_bench_quick_runs(tmp_path):
-    """``eabs bench --quick`` end to end (sizes shrunk further): writes bench.json and a PNG."""
+    """``eabs bench --quick`` end to end (sizes shrunk further; the reverse-mode section, whose
+    compile is most of the bench's at this size, skipped: gradients through the loop are
+    checked in ``tests/test_closed_loop.py`` and the tuning tests): writes bench.json, a PNG
+    and its markdown tables."""
     from studies.cli import main
 
     tiny = dict(steps=20, batches=[4], numpy_steps=5, numpy_batches=[4], scipy_runs=1,
                 scipy_steps=3, diffrax_batches=[4], grad_batch=2, grad_steps=16, devices=[],
                 device_batch=4, device_steps=10, repeats=2, matmul_n=64, landing_steps=20,
                 unrolls=[], latency_calls=3, gains="standin", lane=2, lanes_batch=4,
-                lanes=[], grad_memory_batch=2, grad_memory_steps=0, grad_modes=["none"],
+                lanes=[], grad_memory_batch=2, grad_memory_steps=0, grad_modes=[],
                 variant_batches=[4])
     rc = main(["bench", "--quick", "--out", str(tmp_path), "--sizes", json.dumps(tiny)])
     assert rc == 0
     result = json.loads((tmp_path / "bench.json").read_text())
     assert (tmp_path / "bench.png").stat().st_size > 0
     for name in ("speedup_vs_numpy", "speedup_vs_scipy", "speedup_vs_diffrax",
-                 "fraction_of_peak", "grad_over_forward"):
+                 "fraction_of_peak"):
         assert set(result["summary"][name]) >= {"min", "median", "max"}
+    assert result["grad"] is None and result["summary"]["grad_over_forward"] is None
     assert result["machine"]["blas"]["corename"]
     # device scaling runs in subprocesses (the engine's per-device rows: tests/test_batch.py)
     assert result["devices"]["by_devices"] == {}
     # the lane layout (lanes of 2 at batch 4) ran beside the one-wide vmap (the unroll and
-    # lane sweeps and the full-horizon gradient are skipped at this size)
+    # lane sweeps are skipped at this size)
     assert "4" in result["throughput"]["results"]["eabs_jax_one_vmap"]
-    assert result["grad"]["full_horizon_memory"] is None   # skipped at this size
     # the loop variants of the quick mode (continuous and digital), paired, in the table
     ratio = result["variants"]["ratios"]["digital_over_continuous"]["4"]
     assert set(ratio) >= {"min", "median", "max"} and ratio["min"] > 0
     # ... and the numpy peer of the continuous loop in the same repeats
     assert set(result["variants"]["results"]) == {"continuous", "digital", "numpy_continuous"}
     assert result["variants"]["ratios"]["continuous_over_numpy"]["4"]["min"] > 0
-    from studies.bench.results import _variants
+    from studies.bench.results import _variants, markdown
 
     assert any(line.startswith("| 4 | ") for line in _variants(result))
+    tables = markdown(result)
+    assert "Reverse mode: not measured" in tables and "| `speedup_vs_numpy` | 4 |" in tables
 
 
 ROBUST_N = 600

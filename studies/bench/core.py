@@ -634,7 +634,8 @@ def run_bench(quick: bool, out: Path, log=print, overrides: dict | None = None) 
     result["unroll"] = bench_unroll(s, cfg, log)
     result["lanes"] = bench_lanes(s, cfg, log)
     result["limit"], jitted = bench_limit(s, cfg, result["throughput"], log)
-    result["grad"] = bench_grad(s, cfg, log)
+    # grad_modes = [] skips the reverse-mode section (its compile; the smoke test)
+    result["grad"] = bench_grad(s, cfg, log) if cfg["grad_modes"] else None
     result["devices"] = bench_devices(s, cfg, out, log)
     result["latency"] = bench_latency(s, cfg, jitted, log)
     result["summary"] = summary(result)
@@ -650,6 +651,7 @@ def summary(result: dict) -> dict:
     r = result["throughput"]["ratios"]
     robust = result["variants"]["ratios"].get("robust_over_numpy", {})
     biggest = lambda d: d[max(d, key=int)] if d else None  # noqa: E731
+    grad = result["grad"] or {}
     return {
         "robust_over_numpy": biggest(robust),
         "robust_over_numpy_batch": max(robust, key=int, default=None),
@@ -661,8 +663,8 @@ def summary(result: dict) -> dict:
         "speedup_vs_diffrax_batch": max(r["speedup_vs_diffrax"], key=int, default=None),
         "lanes_over_one_vmap": biggest(r["lanes_over_one_vmap"]),
         "fraction_of_peak": result["limit"]["fraction_of_peak"],
-        "grad_over_forward": result["grad"]["grad_checkpoint_none"]["grad_over_forward"],
-        "grad_over_forward_checkpointed": result["grad"].get("grad_checkpoint_step", {}).get(
+        "grad_over_forward": grad.get("grad_checkpoint_none", {}).get("grad_over_forward"),
+        "grad_over_forward_checkpointed": grad.get("grad_checkpoint_step", {}).get(
             "grad_over_forward"),
     }
 

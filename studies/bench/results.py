@@ -47,7 +47,7 @@ def markdown(r: dict) -> str:
                  "lanes_over_one_vmap"):
         for b in sorted(rat.get(name, {}), key=int):
             lines.append(f"| `{name}` | {b} | {_mmm(rat[name][b])} |")
-    lim, g = r["limit"], r["grad"]
+    lim, g = r["limit"], r["grad"] or {}
     lines += [
         f"| `fraction_of_peak` | {lim['at_batch']} | {_mmm(lim['fraction_of_peak'])} |",
     ]
@@ -62,10 +62,11 @@ def markdown(r: dict) -> str:
         f"{lim['achieved_flop_s']['median'] / 1e9:.3g} GFLOP/s against a measured float64 "
         f"matmul peak of {lim['peak']['peak_flop_s'] / 1e9:.3g} GFLOP/s.",
         "",
-        "Reverse mode (batch {}, {} steps): temp memory forward {:.1f} MiB; ".format(
+        ("Reverse mode (batch {}, {} steps): temp memory forward {:.1f} MiB; ".format(
             g["batch"], g["steps"], g["forward"]["memory"].get("temp_bytes", 0) / 2**20)
-        + "; ".join(f"grad, checkpoint {ck}: {g[f'grad_checkpoint_{ck}']['memory'].get('temp_bytes', 0) / 2**20:.1f} MiB"
-                    for ck in ("none", "step", "segment") if f"grad_checkpoint_{ck}" in g) + ".",
+         + "; ".join(f"grad, checkpoint {ck}: {g[f'grad_checkpoint_{ck}']['memory'].get('temp_bytes', 0) / 2**20:.1f} MiB"
+                     for ck in ("none", "step", "segment") if f"grad_checkpoint_{ck}" in g) + "."
+         if g else "Reverse mode: not measured in this run (grad_modes = [])."),
         "",
         "Device scaling (forced host devices, batch {}): ".format(r["devices"]["batch"])
         + ", ".join(f"{d}: {_med(v)} steps/s" for d, v in sorted(
