@@ -62,7 +62,8 @@ def sample_outcome(sample: RunSample, base: Params, gains_stack: GainSet, evalua
                    dt, n_steps, config, detection="space", smooth=False, need_main=True,
                    need_twin=True, reference_bandwidth: float = 30.0) -> RunOutcome:
     """:func:`run_outcome` for a Monte-Carlo ``RunSample`` (gains gathered by reported preset)."""
-    return run_outcome(run_params(base, sample), run_gains(gains_stack, sample), run_scenario(sample, reference_bandwidth),
+    return run_outcome(run_params(base, sample), run_gains(gains_stack, sample),
+                       run_scenario(sample, reference_bandwidth),
                        sample.key, evaluation, bounds, dt, n_steps, config, detection, smooth,
                        need_main, need_twin)
 
