@@ -94,12 +94,13 @@ save(fig, OUT / "faults.png")
 #
 # Gains from `design_gains` (paper factorisation, Theorem 3 two-step design; notebook 2).
 # `run_reproduction` calibrates the thresholds per isolation scheme, then runs every scenario
-# with and without FTC, recording every 20th step (enough for the 0.5 Hz slip oscillation).
+# with and without FTC, recording every 10th step (as `eabs reproduce` does; enough for the
+# 0.5 Hz slip oscillation).
 
 # %%
 gains = design_gains(p, OPTIONS.factorization, design=OPTIONS.design,
                      fa_update=OPTIONS.fa_update, polytope=None).gains
-result = run_reproduction(p, gains, OPTIONS, record=20)
+result = run_reproduction(p, gains, OPTIONS, record=10)
 summary, traces = result["summary"], result["traces"]
 for scheme, th in summary["thresholds"].items():
     print(f"scheme {scheme}: J1_th = {th['J1_th']:.4g}, J2_th = {th['J2_th']:.4g} "

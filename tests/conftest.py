@@ -40,12 +40,13 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 #: first).  With ``--dist loadfile`` a file runs whole on one worker, so the heaviest files go
 #: out first and the light ones fill in behind them (longest-processing-time scheduling); the
 #: rest keep their collection order after these.
-HEAVY_FIRST = ("test_examples.py", "test_bench.py", "test_closed_loop.py",
-               "test_robust_options.py", "test_notebooks.py", "test_tuning_lmi.py",
-               "test_claims.py", "test_batch.py", "test_montecarlo.py", "test_cli_reproduce.py",
-               "test_tuning.py", "test_loop_regression.py", "test_derivation_oracle.py",
-               "test_polytope.py", "test_result_integrity.py", "test_cli_simulate.py",
-               "test_verify.py", "test_slip_search.py")
+HEAVY_FIRST = ("test_examples.py", "test_notebooks.py", "test_robust_options.py",
+               "test_closed_loop.py", "test_tuning_lmi.py", "test_batch.py", "test_bench.py",
+               "test_claims.py", "test_montecarlo.py", "test_loop_regression.py",
+               "test_polytope.py", "test_cli_reproduce.py", "test_derivation_oracle.py",
+               "test_synthesis_design.py", "test_verify.py", "test_integrate.py",
+               "test_cli_simulate.py", "test_result_integrity.py", "test_ts.py",
+               "test_theorem4_layer.py", "test_slip_search.py", "test_tuning.py")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -1,4 +1,4 @@
-"""`eabs reproduce` end to end on a shortened horizon: figures and summary.json are written."""
+"""`eabs reproduce` end to end: figures and summary.json are written."""
 import json
 
 from progress_lines import assert_progress_and_wrote
@@ -6,8 +6,10 @@ from studies.cli import main
 
 
 def test_reproduce_writes_figures_and_summary(tmp_path, capsys):
+    """The default horizon with the 4 calibration runs of tests/test_closed_loop.py's
+    reproduction: the ``estimate`` scheme's programs are that module's (one compilation)."""
     out = tmp_path / "repro"
-    assert main(["reproduce", "--out", str(out), "--t-final", "6.5", "--calibration-runs", "2"]) == 0
+    assert main(["reproduce", "--out", str(out), "--calibration-runs", "4"]) == 0
     captured = capsys.readouterr()
     # not a terminal: plain progress lines at least every 10 s, last line names the outputs
     assert_progress_and_wrote(captured, "reproduce", [out / "summary.json", out / "fig9_speeds.png"])

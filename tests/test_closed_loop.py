@@ -23,7 +23,8 @@ PARAMS = make_params()
 ROOT = Path(__file__).resolve().parents[1]
 
 
-RECORD_EVERY = 20     # traces every 20 ms: enough for the 0.5 Hz slip oscillation
+RECORD_EVERY = 10     # traces every 10 ms, as `eabs reproduce` records them: the module's
+#                       reproduction and tests/test_cli_reproduce.py's share compiled programs
 
 
 @pytest.fixture(scope="module")

@@ -225,7 +225,9 @@ def test_tune_on_the_robustness_study_flies_its_landings(workdir, monkeypatch, c
     assert main(["tune", "--config", "tune_robust.toml", "--out", "tune_robust"]) == 0
     out = workdir / "tune_robust"
     tuned = json.loads((out / "tuned.json").read_text())
-    study = load_study(workdir / "robust.toml")
+    # the study as the tuning loads it (n = n_test), so the oracle's runner has its chunk size
+    # and its chunk program is the compiled one
+    study = load_study(workdir / "robust.toml", n=2)
     calibrated = json.loads((out / "thresholds.json").read_text())
     assert tuned["initial"]["thresholds"] == [calibrated["J1_th"], calibrated["J2_th"]]
     assert len(tuned["history"]) == 2 and tuned["window"] == study.window

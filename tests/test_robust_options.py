@@ -332,8 +332,8 @@ def test_suspect_sensor_release_keeps_a_stuck_sensors_hidden_wheel_rolling(wide_
 
     locked = {}
     for suspect in (0.0, ROBUST_LOOP["sensor_suspect"]):
-        sample, result = _replay(study, wide_gains, evaluation, 6642, study.t_final,
-                                 sensor_suspect=suspect)
+        sample, result = _replay(study, wide_gains, evaluation, 6642, sensor_suspect=suspect,
+                                 record_every=100)
         assert int(sample.reported) == 0 and int(sample.sensor.kind) == FAULT_KINDS["stuck"]
         assert bool(result.metrics.sensor_alarm)
         locked[suspect] = bool(result.metrics.lockup)
