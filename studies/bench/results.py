@@ -18,6 +18,22 @@ def _med(v):
     return f"{np.median(v['steps_per_s']):.3g}" if v and "steps_per_s" in v else "n/a"
 
 
+def _grad_modes(g: dict) -> list:
+    """The checkpoint modes the reverse-mode section measured (none where it was skipped)."""
+    return [ck for ck in ("none", "step", "segment") if f"grad_checkpoint_{ck}" in g]
+
+
+def _reverse_mode_memory(g: dict) -> str:
+    """The reverse-mode section's temp memory, forward and per checkpoint mode."""
+    if not g:
+        return "Reverse mode: not measured in this run (grad_modes = [])."
+    mib = lambda entry: entry["memory"].get("temp_bytes", 0) / 2**20  # noqa: E731
+    return (f"Reverse mode (batch {g['batch']}, {g['steps']} steps): temp memory forward "
+            f"{mib(g['forward']):.1f} MiB; " + "; ".join(
+                f"grad, checkpoint {ck}: {mib(g[f'grad_checkpoint_{ck}']):.1f} MiB"
+                for ck in _grad_modes(g)) + ".")
+
+
 def markdown(r: dict) -> str:
     m, t = r["machine"], r["throughput"]
     res, rat = t["results"], t["ratios"]
@@ -51,7 +67,7 @@ def markdown(r: dict) -> str:
     lines += [
         f"| `fraction_of_peak` | {lim['at_batch']} | {_mmm(lim['fraction_of_peak'])} |",
     ]
-    for ck in [c for c in ("none", "step", "segment") if f"grad_checkpoint_{c}" in g]:
+    for ck in _grad_modes(g):
         e = g[f"grad_checkpoint_{ck}"]
         lines.append(f"| `grad_over_forward` (checkpoint {ck}) | {g['batch']} | "
                      f"{_mmm(e['grad_over_forward'])} |")
@@ -62,11 +78,7 @@ def markdown(r: dict) -> str:
         f"{lim['achieved_flop_s']['median'] / 1e9:.3g} GFLOP/s against a measured float64 "
         f"matmul peak of {lim['peak']['peak_flop_s'] / 1e9:.3g} GFLOP/s.",
         "",
-        ("Reverse mode (batch {}, {} steps): temp memory forward {:.1f} MiB; ".format(
-            g["batch"], g["steps"], g["forward"]["memory"].get("temp_bytes", 0) / 2**20)
-         + "; ".join(f"grad, checkpoint {ck}: {g[f'grad_checkpoint_{ck}']['memory'].get('temp_bytes', 0) / 2**20:.1f} MiB"
-                     for ck in ("none", "step", "segment") if f"grad_checkpoint_{ck}" in g) + "."
-         if g else "Reverse mode: not measured in this run (grad_modes = [])."),
+        _reverse_mode_memory(g),
         "",
         "Device scaling (forced host devices, batch {}): ".format(r["devices"]["batch"])
         + ", ".join(f"{d}: {_med(v)} steps/s" for d, v in sorted(
