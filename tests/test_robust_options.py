@@ -174,8 +174,6 @@ def test_guard_conditions_read_the_chosen_slip_and_widen_the_momentum_margin_at_
 
     p = make_params()
     star, margin = 0.1, 0.05
-    cfg = {name: LoopConfig(friction="estimated", guard=True, guard_margin=margin,
-                            guard_slip=name) for name in ("controller", "momentum", "both")}
     over = star + margin + 0.01
     tolerance = lambda v: p.R * MOMENTUM_SLIP_TOLERANCE / v  # noqa: E731
     for v, slips, expected in [
@@ -184,7 +182,7 @@ def test_guard_conditions_read_the_chosen_slip_and_widen_the_momentum_margin_at_
             (60.0, (0.0, over), (False, False, False)),      # inside the momentum tolerance
             (10.0, (0.0, over + tolerance(60.0)), (False, False, False)),  # wider when slow
             (10.0, (0.0, over + tolerance(10.0)), (False, True, True))]:
-        got = tuple(bool(guard_releases(slips[0], slips[1], v, star, cfg[name], p))
+        got = tuple(bool(guard_releases(slips[0], slips[1], v, star, margin, name, p))
                     for name in ("controller", "momentum", "both"))
         assert got == expected, (v, slips)
 
@@ -330,7 +328,10 @@ def test_suspect_sensor_release_keeps_a_stuck_sensors_hidden_wheel_rolling(wide_
     evaluation = default_evaluation(study.window, (3.173, 1.145), ROBUST_EVAL_START)
     from eabs_jax.faults import FAULT_KINDS
 
+    from eabs_jax.closed_loop.simulate import _simulate_levels
+
     locked = {}
+    programs = _simulate_levels._cache_size()
     for suspect in (0.0, ROBUST_LOOP["sensor_suspect"]):
         sample, result = _replay(study, wide_gains, evaluation, 6642, sensor_suspect=suspect,
                                  record_every=100)
@@ -338,6 +339,9 @@ def test_suspect_sensor_release_keeps_a_stuck_sensors_hidden_wheel_rolling(wide_
         assert bool(result.metrics.sensor_alarm)
         locked[suspect] = bool(result.metrics.lockup)
     assert locked == {0.0: True, ROBUST_LOOP["sensor_suspect"]: False}
+    # the suspect fraction is a traced level: both replays ran one compiled loop (none when
+    # another replay of this module compiled it first)
+    assert _simulate_levels._cache_size() - programs <= 1
 
 
 def test_low_speed_suspect_keeps_the_wheels_of_sensors_stuck_before_their_alarm_rolling(

@@ -1,4 +1,9 @@
-"""Static options and traced scenario of a closed-loop run."""
+"""Options and traced scenario of a closed-loop run.
+
+``LoopConfig`` holds every option; its numeric levels (:data:`LEVEL_FIELDS`: guard margins
+and levels, suspect fractions, target scales, bandwidths and rates) enter the jitted loop as
+traced values (:class:`LoopLevels`, :func:`split_levels`), the rest as static structure.
+"""
 from __future__ import annotations
 
 import math
@@ -39,7 +44,13 @@ ROBUST_LOOP = dict(scheme="momentum", friction="estimated", scale_rate=10.0, gua
 
 
 class LoopConfig(NamedTuple):
-    """Static (hashable) options: each value compiles its own loop.
+    """Options of the closed loop (hashable).
+
+    The structural options (modes, switches, sizes) are static: each value compiles its own
+    loop.  The numeric levels (:data:`LEVEL_FIELDS`) are traced by :func:`simulate_jit
+    <eabs_jax.closed_loop.simulate_jit>`: another guard level, suspect fraction or target
+    scale runs the same compiled program.  A level whose 0 (1 for the target scales) means
+    "off" is off by a mask in that program, with the same values as without the code.
 
     ``window_capacity`` is the ring-buffer length in steps (>= floor(t*/dt) + 2).
     ``record_every`` > 0 returns a trace every that many steps (0: metrics only).
@@ -305,6 +316,40 @@ class LoopConfig(NamedTuple):
             raise ValueError('scale_friction applies to the curve scale of friction = '
                              '"estimated"')
         return self
+
+
+class LoopLevels(NamedTuple):
+    """The numeric levels of a :class:`LoopConfig` (each a () float; see its docstring)."""
+
+    guard_margin: float               # slip above lambda* that releases (-)
+    guard_hold: float                 # s a release is held after its condition clears
+    guard_deceleration: float         # rad/s^2 wheel-deceleration release (0: off)
+    guard_release_force: float        # N clamp force while released (reference release)
+    slip_search_dither: float         # relative dither amplitude of the peak-slip search
+    wheel_speed_bound: float          # rad/s bound around the momentum wheel speed (0: off)
+    fallback_target_scale: float      # degraded lambda* / lambda* (1: off)
+    sensor_suspect: float             # fraction of J1_th that makes the sensor suspect (0: off)
+    sensor_suspect_low_speed: float   # its low-speed factor (0: off)
+    fallback_low_speed_scale: float   # degraded target at low speed (0: off)
+    fallback_force_margin: float      # degraded-mode clamp-force release margin (0: off)
+    learn_elasticity: float           # elasticity bound of the scale's learning (0: off)
+    friction_bandwidth: float         # rad/s friction estimate
+    scale_rate: float                 # 1/s curve-scale learning rate
+    scale_bandwidth: float            # rad/s ground-speed estimate (0: friction_bandwidth)
+    learn_gate: float                 # fraction of J1_th below which the scale learns
+    scale_tracking: float             # factor of scale_rate after the evaluation start
+    target_scale: float               # lambda* factor (1: off)
+
+
+#: The numeric options of :class:`LoopConfig` that the jitted loop traces (:class:`LoopLevels`).
+LEVEL_FIELDS = LoopLevels._fields
+
+
+def split_levels(config: LoopConfig) -> tuple[LoopConfig, LoopLevels]:
+    """``(structure, levels)``: ``config`` with its :data:`LEVEL_FIELDS` set to None (the
+    static part, one compiled loop for every level) and those fields' values."""
+    levels = LoopLevels(*(float(getattr(config, name)) for name in LEVEL_FIELDS))
+    return config._replace(**dict.fromkeys(LEVEL_FIELDS)), levels
 
 
 class Scenario(NamedTuple):

@@ -1,7 +1,8 @@
 """The whole closed loop over ``lax.scan``: plant + observers + controller + evaluation.
 
 ``simulate(params, gains, scenario, key, ...)`` is the thin, validating public function;
-``simulate_jit`` the jitted core (static: ``n_steps``, ``config``), ``vmap``- and
+``simulate_jit`` the jitted core (static: ``n_steps`` and the structure of ``config``; its
+numeric levels traced, :func:`eabs_jax.closed_loop.config.split_levels`), ``vmap``- and
 ``grad``-compatible.  The run stops at ``v <= v_L`` by masking inside the fixed-length scan.
 """
 from __future__ import annotations
@@ -13,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eabs_jax.closed_loop.config import LoopConfig, Scenario
+from eabs_jax.closed_loop.config import LEVEL_FIELDS, LoopConfig, LoopLevels, Scenario, split_levels
 from eabs_jax.closed_loop.designs import DEFAULT_LOOP, design_loop, loop_design
 from eabs_jax.closed_loop.metrics import RunMetrics, accumulate, accumulators_init, finalize
 from eabs_jax.closed_loop.step import Loop, LoopState, StepSignals, loop_step
@@ -68,12 +69,15 @@ def curve_peaks(params: Params):
 
 
 def make_loop(params: Params, gains: GainSet, scenario: Scenario, evaluation: Evaluation, dt,
-              config: LoopConfig, peaks=None) -> Loop:
+              config: LoopConfig, peaks=None, levels: LoopLevels | None = None) -> Loop:
     """Everything a run holds fixed (the T-S model, the nominal peak slip, ...); ``peaks``:
-    :func:`curve_peaks` of ``params`` when already known."""
+    :func:`curve_peaks` of ``params`` when already known; ``levels``: the numeric levels
+    (traced), None for those of ``config`` (constants of the program)."""
     model = ts_model(params, config.factorization)
     peaks = curve_peaks(params) if peaks is None else peaks
-    return Loop(params, gains, model, scenario, evaluation, config, jnp.asarray(dt, float),
+    levels = split_levels(config)[1] if levels is None else levels
+    return Loop(params, gains, model, scenario, evaluation,
+                config._replace(**dict.fromkeys(LEVEL_FIELDS)), levels, jnp.asarray(dt, float),
                 *peaks)
 
 
@@ -174,11 +178,11 @@ def segment_length(n_steps: int, requested: int = 0) -> int:
 
 def prepare_run(params: Params, gains: GainSet, scenario: Scenario, key,
                 evaluation: Evaluation, dt, n_steps: int, config: LoopConfig, step=loop_step,
-                peaks=None):
-    """``(loop, spans, body, init)`` of one run: what it holds fixed (``peaks``: see
-    :func:`make_loop`), its fault spans, the scan body (:func:`make_body`) and the initial
+                peaks=None, levels: LoopLevels | None = None):
+    """``(loop, spans, body, init)`` of one run: what it holds fixed (``peaks``, ``levels``:
+    see :func:`make_loop`), its fault spans, the scan body (:func:`make_body`) and the initial
     ``(LoopState, accumulators)``."""
-    loop = make_loop(params, gains, scenario, evaluation, dt, config, peaks)
+    loop = make_loop(params, gains, scenario, evaluation, dt, config, peaks, levels)
     spans = fault_spans(scenario, n_steps * loop.dt)
     body = make_body(loop, key, spans, step, record=config.record_every > 0)
     init = (initial_loop_state(params, gains, loop.model, config.window_capacity),
@@ -192,7 +196,8 @@ def finish_run(acc, final: LoopState, spans, loop: Loop) -> RunMetrics:
 
 
 def run_loop(params: Params, gains: GainSet, scenario: Scenario, key, evaluation: Evaluation,
-             dt, n_steps: int, config: LoopConfig, step=loop_step) -> SimResult:
+             dt, n_steps: int, config: LoopConfig, step=loop_step,
+             levels: LoopLevels | None = None) -> SimResult:
     """The closed loop as a traceable function (what :func:`simulate_jit` compiles).
 
     ``config.checkpoint``: ``"none"`` (reverse mode stores every step's residuals), ``"step"``
@@ -200,13 +205,14 @@ def run_loop(params: Params, gains: GainSet, scenario: Scenario, key, evaluation
     (a scan of checkpointed segments of :func:`segment_length` steps: the carry is stored per
     segment).  ``config.unroll`` goes to the scan over steps.  ``step`` is the one-step
     function (:func:`eabs_jax.closed_loop.step.loop_step`; the benchmark's diffrax peer passes
-    it with another integrator).
+    it with another integrator).  ``levels``: the numeric levels as traced values (then
+    ``config``'s own are ignored), None for ``config``'s as constants.
     """
     if config.precision == "float32":
         return _in_float32(run_loop, params, gains, scenario, key, evaluation, dt, n_steps,
-                           config, step)
+                           config, step, levels)
     loop, spans, body, init = prepare_run(params, gains, scenario, key, evaluation, dt,
-                                          n_steps, config, step)
+                                          n_steps, config, step, levels=levels)
     mode = config.checkpoint_mode
     if mode == "step":
         body = jax.checkpoint(body)
@@ -319,21 +325,38 @@ def _cast(tree, dtype):
     return jax.tree_util.tree_map(cast, tree)
 
 
-def _in_float32(run, params, gains, scenario, key, evaluation, dt, n_steps, config, step):
+def _in_float32(run, params, gains, scenario, key, evaluation, dt, n_steps, config, step,
+                levels=None):
     """``run`` traced with 64-bit types off (``LoopConfig.precision = "float32"``): inputs
     rounded to float32, the result's floating leaves returned as float64."""
-    args = _cast((params, gains, scenario, evaluation, dt), jnp.float32)
+    args = _cast((params, gains, scenario, evaluation, dt, levels), jnp.float32)
     with jax.enable_x64(False):
         result = run(*args[:3], key, args[3], args[4], n_steps,
-                     config._replace(precision="float64"), step)
+                     config._replace(precision="float64"), step, args[5])
     return _cast(result, jnp.float64)
 
 
-@partial(jax.jit, static_argnames=("n_steps", "config"))
 def simulate_jit(params: Params, gains: GainSet, scenario: Scenario, key, evaluation: Evaluation,
                  dt, n_steps: int, config: LoopConfig) -> SimResult:
-    """Jitted closed loop (:func:`run_loop`); no input checks (use :func:`simulate`)."""
-    return run_loop(params, gains, scenario, key, evaluation, dt, n_steps, config)
+    """Jitted closed loop (:func:`run_loop`); no input checks (use :func:`simulate`).
+
+    One compiled program per ``n_steps`` and structure of ``config``: its numeric levels
+    (:data:`eabs_jax.closed_loop.config.LEVEL_FIELDS`) are traced arguments, so another guard
+    level or target scale reuses it.  (In float32 the levels stay constants of the program,
+    rounded once from their float64 values, as in the batch engine's programs.)"""
+    if config.precision == "float32":
+        return _simulate_levels(params, gains, scenario, key, evaluation, dt, None, n_steps,
+                                config)
+    structure, levels = split_levels(config)
+    return _simulate_levels(params, gains, scenario, key, evaluation, dt, levels, n_steps,
+                            structure)
+
+
+@partial(jax.jit, static_argnames=("n_steps", "config"))
+def _simulate_levels(params, gains, scenario, key, evaluation, dt, levels: LoopLevels | None,
+                     n_steps: int, config: LoopConfig) -> SimResult:
+    return run_loop(params, gains, scenario, key, evaluation, dt, n_steps, config,
+                    levels=levels)
 
 
 def default_evaluation(window: float = 0.5, thresholds=(np.inf, np.inf), start: float = 1.0

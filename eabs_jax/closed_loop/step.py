@@ -19,14 +19,14 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from eabs_jax.closed_loop.config import LoopConfig, Scenario
+from eabs_jax.closed_loop.config import LoopConfig, LoopLevels, Scenario
 from eabs_jax.control import (ReferenceFilter, clamp_force_target, control_law,
                               reference_filter_rhs, reference_state, target_slip)
 from eabs_jax.estimation import (FrictionEstimate, MomentumEstimate, SlipSearch, brake_friction,
                                  friction_estimate_rhs, friction_value, momentum_rhs,
                                  curve_elasticity, curve_is_flat, momentum_wheel_speed,
                                  scale_learning_rate,
-                                 searched_slip, slip_search_update)
+                                 searched_slip, slip_search_update, where_level)
 from eabs_jax.evaluation import Evaluation, WindowState, residual_energy, window_update
 from eabs_jax.faults import fault_signal, latch
 from eabs_jax.gains import GainSet
@@ -121,7 +121,8 @@ class Loop(NamedTuple):
     model: TSModel
     scenario: Scenario
     evaluation: Evaluation
-    config: LoopConfig
+    config: LoopConfig      # structure (its numeric levels None: see ``levels``)
+    levels: LoopLevels      # () each, the config's numeric levels (traced or constant)
     dt: jnp.ndarray         # () step (s)
     peak_slip: jnp.ndarray  # () peak slip of the reported curve
     peak_friction: jnp.ndarray  # () peak friction of the true runway curve
@@ -156,8 +157,10 @@ def filtered_deceleration(lowpass, wheel_speed, dt):
     return deceleration, lowpass - dt * deceleration
 
 
-def guard_releases(slip_controller, slip_momentum, v_f, slip_star, cfg: LoopConfig, p: Params):
-    """Anti-lock guard condition: the slip read by ``cfg.guard_slip`` exceeds the target.
+def guard_releases(slip_controller, slip_momentum, v_f, slip_star, margin, guard_slip: str,
+                   p: Params):
+    """Anti-lock guard condition: the slip read by ``guard_slip`` exceeds the target by more
+    than ``margin`` (``LoopConfig.guard_margin``).
 
     ``controller``: the controller's slip estimate above ``lambda* + guard_margin``.
     ``momentum``: the momentum slip (:mod:`eabs_jax.estimation.momentum`, no wheel-speed
@@ -165,24 +168,25 @@ def guard_releases(slip_controller, slip_momentum, v_f, slip_star, cfg: LoopConf
     speed's error ``w_tol`` (:data:`MOMENTUM_SLIP_TOLERANCE`) in slip units, which grows as the
     aircraft slows.  ``both``: either.
     """
-    controller = slip_controller > slip_star + cfg.guard_margin
-    momentum = slip_momentum > (slip_star + cfg.guard_margin
+    controller = slip_controller > slip_star + margin
+    momentum = slip_momentum > (slip_star + margin
                                 + p.R * MOMENTUM_SLIP_TOLERANCE / jnp.maximum(v_f, p.v_L))
-    if cfg.guard_slip == "controller":
+    if guard_slip == "controller":
         return controller
-    if cfg.guard_slip == "momentum":
+    if guard_slip == "momentum":
         return momentum
     return controller | momentum
 
 
-def degraded_target_scale(v_hat, cfg: LoopConfig):
+def degraded_target_scale(v_hat, lv: LoopLevels):
     """The degraded mode's lambda* / lambda*: ``fallback_target_scale``, or with
     ``fallback_low_speed_scale`` set, that scale above ``FALLBACK_SCHEDULE_SPEEDS[1]`` falling
     linearly in the estimated ground speed ``v_hat`` to ``fallback_low_speed_scale`` at
     ``FALLBACK_SCHEDULE_SPEEDS[0]`` and below."""
-    if not cfg.fallback_low_speed_scale:
-        return cfg.fallback_target_scale
-    return low_speed_schedule(v_hat, cfg.fallback_target_scale, cfg.fallback_low_speed_scale)
+    return where_level(lv.fallback_low_speed_scale > 0.0,
+                     low_speed_schedule(v_hat, lv.fallback_target_scale,
+                                        lv.fallback_low_speed_scale),
+                     lv.fallback_target_scale)
 
 
 def low_speed_schedule(v_hat, value, low_speed_value):
@@ -194,13 +198,14 @@ def low_speed_schedule(v_hat, value, low_speed_value):
     return low_speed_value + weight * (value - low_speed_value)
 
 
-def suspect_fraction(v_hat, cfg: LoopConfig):
+def suspect_fraction(v_hat, lv: LoopLevels):
     """The fraction of J1's threshold above which the sensor is suspect (before its alarm):
     ``sensor_suspect``, or with ``sensor_suspect_low_speed`` set, that x
     :func:`low_speed_schedule` from 1 to ``sensor_suspect_low_speed``."""
-    if not cfg.sensor_suspect_low_speed:
-        return cfg.sensor_suspect
-    return cfg.sensor_suspect * low_speed_schedule(v_hat, 1.0, cfg.sensor_suspect_low_speed)
+    return where_level(lv.sensor_suspect_low_speed > 0.0,
+                     lv.sensor_suspect * low_speed_schedule(v_hat, 1.0,
+                                                            lv.sensor_suspect_low_speed),
+                     lv.sensor_suspect)
 
 
 def force_overshoot(y_clamp, Pa_r, margin):
@@ -217,8 +222,8 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
     benchmark swaps in diffrax's); ``config.controller = "digital"`` uses
     :func:`eabs_jax.integrate.sampled_data_step` instead (plant RK4, the rest discrete).
     """
-    p, gains, model, sc, cfg, dt = (loop.params, loop.gains, loop.model, loop.scenario,
-                                    loop.config, loop.dt)
+    p, gains, model, sc, cfg, lv, dt = (loop.params, loop.gains, loop.model, loop.scenario,
+                                        loop.config, loop.levels, loop.dt)
     t = k * dt
     with jax.enable_x64(True):   # the same noise in float32 runs (rounded), see LoopConfig
         draw = jax.random.normal(jax.random.fold_in(key, k), (5,), jnp.float64)
@@ -241,10 +246,11 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
     if cfg.ftc and cfg.sensor_fallback:
         # after a sensor alarm the controller reads the momentum wheel speed alone
         x_hat = x_hat.at[1].set(jnp.where(state.fallback > 0.0, w_momentum, x_hat[1]))
-    if cfg.ftc and cfg.wheel_speed_bound > 0:
-        # the fault-corrected wheel speed stays within what the momentum supports
-        bound = cfg.wheel_speed_bound
-        x_hat = x_hat.at[1].set(jnp.clip(x_hat[1], w_momentum - bound, w_momentum + bound))
+    if cfg.ftc and cfg.friction == "estimated":
+        # the fault-corrected wheel speed stays within what the momentum supports (0: off)
+        bound = lv.wheel_speed_bound
+        x_hat = x_hat.at[1].set(where_level(
+            bound > 0.0, jnp.clip(x_hat[1], w_momentum - bound, w_momentum + bound), x_hat[1]))
     fa_comp = state.fa_hat if cfg.ftc else jnp.zeros_like(state.fa_hat)
     estimating = cfg.friction == "estimated"
     brake = (brake_friction(y[2], state.friction.v_f, p) if cfg.brake_feedforward
@@ -256,14 +262,13 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
     dv_hat = state_matrix_times(A_c, x_hat)[0]
     slip_hat = wheel_slip(v_hat, x_hat[1], p.R)
     slip_star = target_slip(cfg.reference, sc.target, v_hat, p, loop.peak_slip)
-    if cfg.target_scale != 1.0:
-        slip_star = cfg.target_scale * slip_star
+    slip_star = lv.target_scale * slip_star
     slip_searched, slip_design = slip_star, slip_star
     if cfg.slip_search:
         # the search runs in the brake-application phase, before the evaluation start (the
         # wheel-speed sensor taken as healthy, as the momentum estimate does); its dither
         # fades out over SEARCH_TAPER seconds so that the residuals never see it
-        dither = cfg.slip_search_dither * jnp.clip((loop.evaluation.start - t) / SEARCH_TAPER,
+        dither = lv.slip_search_dither * jnp.clip((loop.evaluation.start - t) / SEARCH_TAPER,
                                                    0.0, 1.0)
         slip_searched = searched_slip(state.search, slip_star, t, 0.0)
         slip_star = searched_slip(state.search, slip_star, t, dither)
@@ -271,47 +276,50 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
         # degraded mode: without the wheel-speed sensor a search that raised lambda* above the
         # design target gives that up (over the same ramp)
         slip_star = slip_star - state.fallback * jnp.maximum(slip_star - slip_design, 0.0)
-    if cfg.ftc and cfg.sensor_fallback and (cfg.fallback_target_scale != 1.0
-                                            or cfg.fallback_low_speed_scale):
+    if cfg.ftc and cfg.sensor_fallback:
         # degraded mode: without the wheel-speed sensor, a target further below the peak (and
-        # with fallback_low_speed_scale further still as the aircraft slows)
-        degraded = degraded_target_scale(v_hat, cfg)
+        # with fallback_low_speed_scale further still as the aircraft slows; 1: the same)
+        degraded = degraded_target_scale(v_hat, lv)
         slip_star = (1.0 - (1.0 - degraded) * state.fallback) * slip_star
-    triggered = (guard_releases(slip_hat, slip_momentum, v_f, slip_star, cfg, p) if cfg.guard
-                 else jnp.zeros((), bool))
+    triggered = (guard_releases(slip_hat, slip_momentum, v_f, slip_star, lv.guard_margin,
+                                cfg.guard_slip, p) if cfg.guard else jnp.zeros((), bool))
     wheel_lowpass = state.wheel_lowpass    # held unless the deceleration guard or the search
     momentum_lowpass = state.momentum_lowpass  # held unless the deceleration guard and fallback
     # a bias or a slow drift of the sensor leaves the measured deceleration unchanged, a wheel
     # running into lock does not
     wheel_deceleration, wheel_lowpass_next = filtered_deceleration(state.wheel_lowpass, y[1], dt)
-    if cfg.guard and cfg.guard_deceleration:
-        triggered = triggered | (wheel_deceleration > cfg.guard_deceleration)
+    decelerating = lv.guard_deceleration > 0.0       # the deceleration release is on
+    if cfg.guard:
+        triggered = triggered | (decelerating & (wheel_deceleration > lv.guard_deceleration))
         if cfg.ftc and cfg.sensor_fallback:
             # once the sensor is set aside (a stuck sensor hides the wheel), the release also
             # reads the momentum wheel speed's deceleration; its low-pass follows w_tilde until
             # then, so the switch reads as no deceleration
-            momentum_deceleration, momentum_lowpass = filtered_deceleration(
+            momentum_deceleration, momentum_next = filtered_deceleration(
                 state.momentum_lowpass, w_momentum, dt)
-            # ... and so it does while J1 is above sensor_suspect x its threshold: a stuck
-            # sensor that hides a wheel running into lock before the alarm
-            suspect = state.fallback > 0.0
-            if cfg.sensor_suspect:
-                suspect = suspect | ((t >= loop.evaluation.start) & (
-                    state.J[0] > suspect_fraction(v_hat, cfg) * loop.evaluation.thresholds[0]))
-            triggered = triggered | (suspect & (momentum_deceleration > cfg.guard_deceleration))
-    if cfg.guard and cfg.ftc and cfg.sensor_fallback and cfg.fallback_force_margin:
-        # degraded mode: with the wheel-speed sensor set aside, a clamp force above the
-        # reference is released before the wheel it would lock can be seen
-        triggered = triggered | ((state.fallback > 0.0) & force_overshoot(
-            y[2], state.ref.Pa_r, cfg.fallback_force_margin))
-    if (cfg.guard and cfg.guard_deceleration) or cfg.slip_search:
+            momentum_lowpass = where_level(decelerating, momentum_next, state.momentum_lowpass)
+            # ... and so it does while J1 is above sensor_suspect x its threshold (0: off): a
+            # stuck sensor that hides a wheel running into lock before the alarm
+            suspect = (state.fallback > 0.0) | ((lv.sensor_suspect > 0.0)
+                                                & (t >= loop.evaluation.start) & (
+                state.J[0] > suspect_fraction(v_hat, lv) * loop.evaluation.thresholds[0]))
+            triggered = triggered | (decelerating & suspect
+                                     & (momentum_deceleration > lv.guard_deceleration))
+            # degraded mode: with the wheel-speed sensor set aside, a clamp force above the
+            # reference is released before the wheel it would lock can be seen (0: off)
+            triggered = triggered | ((lv.fallback_force_margin > 0.0) & (state.fallback > 0.0)
+                                     & force_overshoot(y[2], state.ref.Pa_r,
+                                                       lv.fallback_force_margin))
+    if cfg.slip_search:
         wheel_lowpass = wheel_lowpass_next
+    elif cfg.guard:
+        wheel_lowpass = where_level(decelerating, wheel_lowpass_next, state.wheel_lowpass)
     guard = triggered | (state.guard_hold > 0.0)
-    guard_hold = jnp.where(triggered, cfg.guard_hold, jnp.maximum(state.guard_hold - dt, 0.0))
+    guard_hold = jnp.where(triggered, lv.guard_hold, jnp.maximum(state.guard_hold - dt, 0.0))
     Pa_star = clamp_force_target(v_hat, dv_hat, slip_star, p, scale if estimating else None)
-    release_force = (jnp.minimum(Pa_star, cfg.guard_release_force) if cfg.guard_release_force
-                     else 0.0)
     if cfg.guard and cfg.guard_release == "reference":
+        release_force = where_level(lv.guard_release_force > 0.0,
+                                  jnp.minimum(Pa_star, lv.guard_release_force), 0.0)
         Pa_star = jnp.where(guard, release_force, Pa_star)
     x_r, dwm_r = reference_state(v_hat, slip_star, state.ref, Pa_star, sc.reference_bandwidth, p)
     if cfg.guard and cfg.guard_release == "reference":
@@ -332,15 +340,15 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
     trusted = (touchdown if cfg.scale_slip == "touchdown"
                else jnp.asarray(cfg.scale_slip == "measured"))
     informative = True
-    if cfg.learn_elasticity:
+    if estimating:
         # while the current saturates, the brake and not the controller sets the slip, which
         # may then lie on the steep part of the curve: the scale learns there only where the
-        # reported curve is flat
+        # reported curve is flat (learn_elasticity 0: everywhere)
         lo, hi = model.box.lower[0], model.box.upper[0]
-        informative = (jnp.abs(u) < p.i_max) | curve_is_flat(
-            wheel_slip(jnp.clip(y[0], lo, hi), y[1], p.R), p.nominal, cfg.learn_elasticity)
-    rate = scale_learning_rate(t, state.J[0], ev.thresholds[0], ev.start, cfg.scale_rate,
-                               cfg.scale_tracking, cfg.learn_gate, informative)
+        informative = (lv.learn_elasticity <= 0.0) | (jnp.abs(u) < p.i_max) | curve_is_flat(
+            wheel_slip(jnp.clip(y[0], lo, hi), y[1], p.R), p.nominal, lv.learn_elasticity)
+    rate = scale_learning_rate(t, state.J[0], ev.thresholds[0], ev.start, lv.scale_rate,
+                               lv.scale_tracking, lv.learn_gate, informative)
 
     def rhs(tt, s):
         xs, z1, z2, fa_hat, ref, fr, mom = s
@@ -368,9 +376,9 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
         if estimating:
             brake_t = (brake_friction(ys[2], fr.v_f, p) if cfg.brake_feedforward
                        else jnp.zeros(()))
-            dfr = friction_estimate_rhs(fr, ys[0], slip_source, p, cfg.friction_bandwidth, rate,
+            dfr = friction_estimate_rhs(fr, ys[0], slip_source, p, lv.friction_bandwidth, rate,
                                         brake=brake_t, scale_friction=cfg.scale_friction,
-                                        scale_bandwidth=cfg.scale_bandwidth)
+                                        scale_bandwidth=lv.scale_bandwidth)
             dmom = momentum_rhs(mom, fr.v_f, ys[1], ys[2], touchdown, p)
         else:
             dfr, dmom = jax.tree_util.tree_map(jnp.zeros_like, (fr, mom))

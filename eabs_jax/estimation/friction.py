@@ -88,6 +88,15 @@ def _fuselage_observer_rhs(v_f, mu, y_v, p: Params, bandwidth):
     return dv, -(bandwidth**2 * p.m / main) * innovation
 
 
+def where_level(condition, x, y):
+    """``x`` where ``condition``, else ``y``, for the loop's numeric levels: ``jnp.where`` when
+    the levels are traced, a Python choice when they are constants of the program (the
+    constant then stays a Python number, folded at trace time as before)."""
+    if isinstance(condition, bool):
+        return x if condition else y
+    return jnp.where(condition, x, y)
+
+
 def friction_estimate_rhs(state: FrictionEstimate, y_v, slip, p: Params,
                           bandwidth=FRICTION_BANDWIDTH, scale_rate=SCALE_RATE,
                           floor: float = 0.3, brake=0.0,
@@ -121,7 +130,7 @@ def friction_estimate_rhs(state: FrictionEstimate, y_v, slip, p: Params,
     dv, dmu = _fuselage_observer_rhs(state.v_f, mu, y_v, p, bandwidth)
     omega_ref = bandwidth       # natural frequency of the mu_ref filter: that of the scale's mu
     if scale_friction == "ground_speed":
-        omega_ref = scale_bandwidth or bandwidth
+        omega_ref = where_level(scale_bandwidth > 0, scale_bandwidth, bandwidth)
         dv_g, dmu_g = _fuselage_observer_rhs(state.v_g, state.mu_g, y_v, p, omega_ref)
         mu = state.mu_g
     else:

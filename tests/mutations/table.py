@@ -112,8 +112,8 @@ MUTATIONS = [
     dict(name="float32 option ignored",
          defect="precision = \"float32\" runs the float64 loop",
          edits=[("eabs_jax/closed_loop/simulate.py",
-                 'if config.precision == "float32":',
-                 'if False and config.precision == "float32":')],
+                 '    if config.precision == "float32":\n        return _in_float32(',
+                 '    if False and config.precision == "float32":\n        return _in_float32(')],
          tests=["tests/test_closed_loop.py::test_float32_loop_agrees_with_float64"]),
     dict(name="memberships: wrong bit order",
          defect="rule p gets the grades of rule p with its premise bits reversed",
@@ -172,8 +172,8 @@ MUTATIONS = [
          defect="guard_deceleration read in the wrong unit: the release fires only above ten "
                 "times the bound",
          edits=[("eabs_jax/closed_loop/step.py",
-                 "(wheel_deceleration > cfg.guard_deceleration)",
-                 "(wheel_deceleration > 10.0 * cfg.guard_deceleration)")],
+                 "(wheel_deceleration > lv.guard_deceleration)",
+                 "(wheel_deceleration > 10.0 * lv.guard_deceleration)")],
          tests=["tests/test_robust_options.py::test_deceleration_guard_keeps_the_wheels_of_the_"
                 "studys_lock_ups_rolling"]),
     dict(name="peak-slip search reads the friction's dither off phase",
@@ -195,8 +195,8 @@ MUTATIONS = [
          defect="after a sensor alarm (or while J1 is suspect) the deceleration release reads only the (possibly "
                 "stuck) wheel-speed sensor",
          edits=[("eabs_jax/closed_loop/step.py",
-                 "triggered = triggered | (suspect & (momentum_deceleration > cfg.guard_deceleration))",
-                 "triggered = triggered | (suspect & (momentum_deceleration > 1e9))")],
+                 "& (momentum_deceleration > lv.guard_deceleration))",
+                 "& (momentum_deceleration > 1e9))")],
          tests=["tests/test_robust_options.py::test_deceleration_guard_keeps_the_wheels_of_the_"
                 "studys_lock_ups_rolling"]),
     dict(name="design polytope without the load/inertia cross corners",
@@ -222,8 +222,8 @@ MUTATIONS = [
     dict(name="stuck-sensor release only after the alarm",
          defect="the momentum deceleration release ignores a suspect sensor (J1 above half its "
                 "threshold) and waits for the alarm",
-         edits=[("eabs_jax/closed_loop/step.py", "            if cfg.sensor_suspect:",
-                 "            if False and cfg.sensor_suspect:")],
+         edits=[("eabs_jax/closed_loop/step.py", "((lv.sensor_suspect > 0.0)",
+                 "((False and lv.sensor_suspect > 0.0)")],
          tests=["tests/test_robust_options.py::test_suspect_sensor_release_keeps_a_stuck_"
                 "sensors_hidden_wheel_rolling"]),
     dict(name="program cache keyed without the loop options",
@@ -269,8 +269,8 @@ MUTATIONS = [
     dict(name="guard release force ignored",
          defect="the reference release tracks zero clamp force whatever guard_release_force says",
          edits=[("eabs_jax/closed_loop/step.py",
-                 "release_force = (jnp.minimum(Pa_star, cfg.guard_release_force) if cfg.guard_release_force",
-                 "release_force = (0.0 * Pa_star if cfg.guard_release_force")],
+                 "jnp.minimum(Pa_star, lv.guard_release_force), 0.0)",
+                 "0.0 * Pa_star, 0.0)")],
          tests=["tests/test_robust_options.py::test_release_force_keeps_the_pad_on_the_disc_while_"
                 "the_guard_releases"]),
     dict(name="lift-off input with the pad pressing",
@@ -305,8 +305,8 @@ MUTATIONS = [
          defect="the degraded mode keeps fallback_target_scale x lambda* at every speed, "
                 "whatever fallback_low_speed_scale says",
          edits=[("eabs_jax/closed_loop/step.py",
-                 "    if not cfg.fallback_low_speed_scale:\n        return cfg.fallback_target_scale",
-                 "    if True:\n        return cfg.fallback_target_scale")],
+                 "    return where_level(lv.fallback_low_speed_scale > 0.0,",
+                 "    return where_level(False,")],
          tests=["tests/test_robust_options.py::test_degraded_mode_keeps_the_blind_wheels_of_the_"
                 "full_stop_study_rolling"]),
     dict(name="degraded-mode force release never fires",
@@ -320,8 +320,8 @@ MUTATIONS = [
          defect="the sensor is suspect above sensor_suspect x J1's threshold at every speed, "
                 "whatever sensor_suspect_low_speed says",
          edits=[("eabs_jax/closed_loop/step.py",
-                 "    if not cfg.sensor_suspect_low_speed:\n        return cfg.sensor_suspect",
-                 "    if True:\n        return cfg.sensor_suspect")],
+                 "    return where_level(lv.sensor_suspect_low_speed > 0.0,",
+                 "    return where_level(False,")],
          tests=["tests/test_robust_options.py::test_low_speed_suspect_keeps_the_wheels_of_sensors_"
                 "stuck_before_their_alarm_rolling"]),
     dict(name="lane rows back in the wrong order",
