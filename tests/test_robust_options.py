@@ -21,23 +21,27 @@ EVAL = default_evaluation(thresholds=(np.inf, np.inf))
 #: thresholds from 400 calibration landings (before 4,096, ``studies.landing.ROBUST_THRESHOLDS``),
 #: so each replay flies the alarms and suspect levels of the run in which it locked.
 FOUND_WITH_THRESHOLDS = (2.678, 0.0511)
-#: s, the horizon of the replayed 20 s landings (each locks by 12.4 s without its remedy): one
-#: horizon and one trace stride, so that the replays of the robust loop share one compilation.
+#: s, the horizon of the replayed 8 s and 20 s landings (each locks by 12.4 s without its
+#: remedy), and their trace stride (steps): one horizon and one stride, so that the replays of
+#: the robust loop, whatever option they change (a traced level), share one compilation.
 REPLAY_HORIZON = 13.0
+REPLAY_RECORD_EVERY = 100
 
 
-def _replay(study, gains, evaluation, run, t_final=REPLAY_HORIZON, **options):
+def _replay(study, gains, evaluation, run, **options):
     """Landing ``run`` of ``study`` (its sampled runway, mass, faults and noise key; the study
     file reports it dry, as ``gains`` assume) flown with the study's loop and ``options``
-    replaced in it: ``(sample, simulate result)``."""
+    replaced in it (a trace every ``REPLAY_RECORD_EVERY`` steps): ``(sample, simulate
+    result)``."""
     from eabs_jax.batch import base_key
     from eabs_jax.batch.sampling import run_params, run_scenario, sample_run
 
     sample = sample_run(study.space, base_key(study.seed), run)
     return sample, simulate(run_params(study.base_params("dry"), sample), gains,
                             run_scenario(sample, study.reference_bandwidth), sample.key,
-                            evaluation, dt=study.dt, t_final=t_final,
-                            config=study.loop._replace(**options))
+                            evaluation, dt=study.dt, t_final=REPLAY_HORIZON,
+                            config=study.loop._replace(record_every=REPLAY_RECORD_EVERY,
+                                                      **options))
 
 
 def _run(params, **options):
@@ -290,7 +294,7 @@ def test_deceleration_guard_keeps_the_wheels_of_the_studys_lock_ups_rolling(wide
     (Burckhardt's surface, a stuck sensor and an actuator oscillation), where the stuck sensor
     hides the wheel and only the release on the momentum wheel speed's deceleration sees it.
     With the release (measured wheel speed, and the momentum one in the degraded mode) none
-    locks.  (Both loops fly without the curve scale's elasticity gate, as they did then: the
+    locks (flown to the replays' 13 s, past the study's 8 s).  (Both loops fly without the curve scale's elasticity gate, as they did then: the
     gate alone keeps 9385 rolling too.)"""
     from pathlib import Path
 
@@ -304,7 +308,7 @@ def test_deceleration_guard_keeps_the_wheels_of_the_studys_lock_ups_rolling(wide
         results = {}
         for decel in (0.0, ROBUST_LOOP["guard_deceleration"]):
             sample, results[decel] = _replay(
-                study, wide_gains, evaluation, run, study.t_final, guard_deceleration=decel,
+                study, wide_gains, evaluation, run, guard_deceleration=decel,
                 sensor_suspect=ROBUST_LOOP["sensor_suspect"] if decel else 0.0,
                 learn_elasticity=0.0)
             assert int(sample.reported) == 0              # reported dry: the wide_gains preset
@@ -333,8 +337,7 @@ def test_suspect_sensor_release_keeps_a_stuck_sensors_hidden_wheel_rolling(wide_
     locked = {}
     programs = _simulate_levels._cache_size()
     for suspect in (0.0, ROBUST_LOOP["sensor_suspect"]):
-        sample, result = _replay(study, wide_gains, evaluation, 6642, sensor_suspect=suspect,
-                                 record_every=100)
+        sample, result = _replay(study, wide_gains, evaluation, 6642, sensor_suspect=suspect)
         assert int(sample.reported) == 0 and int(sample.sensor.kind) == FAULT_KINDS["stuck"]
         assert bool(result.metrics.sensor_alarm)
         locked[suspect] = bool(result.metrics.lockup)
@@ -367,7 +370,7 @@ def test_low_speed_suspect_keeps_the_wheels_of_sensors_stuck_before_their_alarm_
     for run in (16592, 39870):
         for fraction in (0.0, low):
             sample, result = _replay(study, wide_gains, evaluation, run,
-                                     sensor_suspect_low_speed=fraction, record_every=100)
+                                     sensor_suspect_low_speed=fraction)
             assert int(sample.runway) == 4 and int(sample.sensor.kind) == FAULT_KINDS["stuck"]
             locked[run, fraction] = bool(result.metrics.lockup)
     assert locked == {(16592, 0.0): True, (16592, low): False,
@@ -420,7 +423,7 @@ def test_elasticity_gate_keeps_a_faulty_sensors_slip_out_of_the_curve_scale(wide
     for run in (74738, 68800):                 # lock at 7.96 s and 12.36 s
         for bound in (0.0, ROBUST_LOOP["learn_elasticity"]):
             sample, result = _replay(study, wide_gains, evaluation, run,
-                                     learn_elasticity=bound, record_every=100)
+                                     learn_elasticity=bound)
             assert int(sample.runway) == 4 and bool(result.metrics.sensor_alarm)
             locked[run, bound] = bool(result.metrics.lockup)
             t, scale = np.asarray(result.trace.t), np.asarray(result.trace.friction_scale)
@@ -461,8 +464,7 @@ def test_degraded_mode_keeps_the_blind_wheels_of_the_full_stop_study_rolling(wid
     locked = {}
     for run in (7560, 3452):
         for name, options in designs.items():
-            sample, result = _replay(study, wide_gains, evaluation, run, record_every=100,
-                                     **options)
+            sample, result = _replay(study, wide_gains, evaluation, run, **options)
             assert int(sample.reported) == 0 and int(sample.sensor.kind) == FAULT_KINDS["stuck"]
             assert bool(result.metrics.sensor_alarm), (run, name)
             locked[run, name] = bool(result.metrics.lockup)
