@@ -191,6 +191,30 @@ def test_guard_conditions_read_the_chosen_slip_and_widen_the_momentum_margin_at_
         assert got == expected, (v, slips)
 
 
+def test_every_numeric_option_is_a_traced_level_and_the_structure_keeps_the_rest():
+    """``split_levels``: the float options of ``LoopConfig`` are exactly its levels (so a new
+    numeric option is traced, not compiled per value), taken off the static structure, which
+    keeps every mode, switch and size; ``where_level`` chooses in Python for constant levels."""
+    from eabs_jax.closed_loop import ROBUST_LOOP
+    from eabs_jax.closed_loop.config import LEVEL_FIELDS, split_levels
+    from eabs_jax.estimation import where_level
+
+    defaults = LoopConfig()._asdict()
+    assert set(LEVEL_FIELDS) == {k for k, v in defaults.items() if type(v) is float}
+    config = LoopConfig(**ROBUST_LOOP)
+    structure, levels = split_levels(config)
+    assert levels._asdict() == {k: float(getattr(config, k)) for k in LEVEL_FIELDS}
+    assert all(getattr(structure, k) is None for k in LEVEL_FIELDS)
+    assert all(getattr(structure, k) == v for k, v in config._asdict().items()
+               if k not in LEVEL_FIELDS)
+    # one structure for every level: the key of one compiled loop
+    other = config._replace(sensor_suspect=0.0, guard_deceleration=0.0, target_scale=0.9)
+    assert split_levels(other)[0] == structure and hash(split_levels(other)[0]) == hash(structure)
+    assert split_levels(other)[1] != levels
+    assert where_level(True, 1.5, 2.0) == 1.5 and type(where_level(False, 1.5, 2.0)) is float
+    assert float(where_level(jnp.asarray(False), 1.5, 2.0)) == 2.0
+
+
 def test_robust_loop_constant_is_the_committed_robust_study_loop():
     """``ROBUST_LOOP`` (what ``eabs bench`` and the GPU script time) is the ``[loop]`` of the
     committed robustness study, key for key, the rest at the defaults."""
