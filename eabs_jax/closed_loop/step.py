@@ -184,9 +184,9 @@ def degraded_target_scale(v_hat, lv: LoopLevels):
     linearly in the estimated ground speed ``v_hat`` to ``fallback_low_speed_scale`` at
     ``FALLBACK_SCHEDULE_SPEEDS[0]`` and below."""
     return where_level(lv.fallback_low_speed_scale > 0.0,
-                     low_speed_schedule(v_hat, lv.fallback_target_scale,
-                                        lv.fallback_low_speed_scale),
-                     lv.fallback_target_scale)
+                       low_speed_schedule(v_hat, lv.fallback_target_scale,
+                                          lv.fallback_low_speed_scale),
+                       lv.fallback_target_scale)
 
 
 def low_speed_schedule(v_hat, value, low_speed_value):
@@ -203,9 +203,9 @@ def suspect_fraction(v_hat, lv: LoopLevels):
     ``sensor_suspect``, or with ``sensor_suspect_low_speed`` set, that x
     :func:`low_speed_schedule` from 1 to ``sensor_suspect_low_speed``."""
     return where_level(lv.sensor_suspect_low_speed > 0.0,
-                     lv.sensor_suspect * low_speed_schedule(v_hat, 1.0,
-                                                            lv.sensor_suspect_low_speed),
-                     lv.sensor_suspect)
+                       lv.sensor_suspect * low_speed_schedule(v_hat, 1.0,
+                                                              lv.sensor_suspect_low_speed),
+                       lv.sensor_suspect)
 
 
 def force_overshoot(y_clamp, Pa_r, margin):
@@ -319,7 +319,7 @@ def loop_step(state: LoopState, k, key, loop: Loop, integrate: Callable = rk4_st
     Pa_star = clamp_force_target(v_hat, dv_hat, slip_star, p, scale if estimating else None)
     if cfg.guard and cfg.guard_release == "reference":
         release_force = where_level(lv.guard_release_force > 0.0,
-                                  jnp.minimum(Pa_star, lv.guard_release_force), 0.0)
+                                    jnp.minimum(Pa_star, lv.guard_release_force), 0.0)
         Pa_star = jnp.where(guard, release_force, Pa_star)
     x_r, dwm_r = reference_state(v_hat, slip_star, state.ref, Pa_star, sc.reference_bandwidth, p)
     if cfg.guard and cfg.guard_release == "reference":
