@@ -345,11 +345,17 @@ class LoopLevels(NamedTuple):
 LEVEL_FIELDS = LoopLevels._fields
 
 
+def loop_structure(config: LoopConfig) -> LoopConfig:
+    """``config`` with its :data:`LEVEL_FIELDS` set to None: the static part, one compiled
+    loop for every level (idempotent)."""
+    return config._replace(**dict.fromkeys(LEVEL_FIELDS))
+
+
 def split_levels(config: LoopConfig) -> tuple[LoopConfig, LoopLevels]:
-    """``(structure, levels)``: ``config`` with its :data:`LEVEL_FIELDS` set to None (the
-    static part, one compiled loop for every level) and those fields' values."""
+    """``(structure, levels)``: :func:`loop_structure` of ``config`` and its
+    :data:`LEVEL_FIELDS`' values."""
     levels = LoopLevels(*(float(getattr(config, name)) for name in LEVEL_FIELDS))
-    return config._replace(**dict.fromkeys(LEVEL_FIELDS)), levels
+    return loop_structure(config), levels
 
 
 class Scenario(NamedTuple):

@@ -14,7 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eabs_jax.closed_loop.config import LEVEL_FIELDS, LoopConfig, LoopLevels, Scenario, split_levels
+from eabs_jax.closed_loop.config import (LoopConfig, LoopLevels, Scenario, loop_structure,
+                                         split_levels)
 from eabs_jax.closed_loop.designs import DEFAULT_LOOP, design_loop, loop_design
 from eabs_jax.closed_loop.metrics import RunMetrics, accumulate, accumulators_init, finalize
 from eabs_jax.closed_loop.step import Loop, LoopState, StepSignals, loop_step
@@ -76,9 +77,8 @@ def make_loop(params: Params, gains: GainSet, scenario: Scenario, evaluation: Ev
     model = ts_model(params, config.factorization)
     peaks = curve_peaks(params) if peaks is None else peaks
     levels = split_levels(config)[1] if levels is None else levels
-    return Loop(params, gains, model, scenario, evaluation,
-                config._replace(**dict.fromkeys(LEVEL_FIELDS)), levels, jnp.asarray(dt, float),
-                *peaks)
+    return Loop(params, gains, model, scenario, evaluation, loop_structure(config), levels,
+                jnp.asarray(dt, float), *peaks)
 
 
 def fault_spans(scenario: Scenario, horizon):
