@@ -318,8 +318,9 @@ def test_deceleration_guard_keeps_the_wheels_of_the_studys_lock_ups_rolling(wide
     (Burckhardt's surface, a stuck sensor and an actuator oscillation), where the stuck sensor
     hides the wheel and only the release on the momentum wheel speed's deceleration sees it.
     With the release (measured wheel speed, and the momentum one in the degraded mode) none
-    locks (flown to the replays' 13 s, past the study's 8 s).  (Both loops fly without the curve scale's elasticity gate, as they did then: the
-    gate alone keeps 9385 rolling too.)"""
+    locks (flown to the replays' 13 s, past the study's 8 s).  (Both loops fly without the
+    curve scale's elasticity gate, as they did then: the gate alone keeps 9385 rolling
+    too.)"""
     from pathlib import Path
 
     from eabs_jax.closed_loop import ROBUST_LOOP
